@@ -1,0 +1,160 @@
+"""Readers for the ASL CSV files (IMU, ground truth) and TUM trajectories, with clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from avio.errors import CalibrationError, DataError, GroundTruthError, TimestampError
+from avio.data.types import GroundTruth, ImuNoise, ImuSamples
+
+
+def _load_csv(path: Path, min_cols: int, error: type[DataError] = DataError) -> np.ndarray:
+    """Numeric rows of an ASL CSV (``#`` header skipped); timestamps kept exact as int64."""
+    if not path.is_file():
+        raise error(path, "file not found")
+    try:
+        rows = []
+        with path.open("r") as fh:
+            for lineno, line in enumerate(fh, 1):
+                line = line.strip()
+                if not line or line.startswith("#"):
+                    continue
+                parts = line.replace(" ", "").split(",")
+                if len(parts) < min_cols:
+                    raise error(path, f"line {lineno}: expected {min_cols} columns, got {len(parts)}")
+                rows.append(parts)
+    except UnicodeDecodeError as exc:
+        raise error(path, f"not a text CSV file ({exc.reason})") from None
+    if not rows:
+        raise error(path, "no data rows")
+    ncol = len(rows[0])
+    if any(len(r) != ncol for r in rows):
+        raise error(path, "rows have different numbers of columns")
+    try:
+        t = np.array([int(r[0]) for r in rows], dtype=np.int64)
+        vals = np.array([[float(x) for x in r[1:]] for r in rows], dtype=np.float64)
+    except ValueError as exc:
+        raise error(path, f"non-numeric value ({exc})") from None
+    if not np.all(np.isfinite(vals)):
+        raise error(path, "contains NaN or infinite values")
+    return t, vals
+
+
+def _check_increasing(path: Path, t_ns: np.ndarray) -> None:
+    bad = np.nonzero(np.diff(t_ns) <= 0)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise TimestampError(
+            path, f"timestamps not increasing at row {i + 2}: {t_ns[i]} then {t_ns[i + 1]}"
+        )
+
+
+def read_imu_csv(path: str | Path) -> ImuSamples:
+    """ASL ``imu0/data.csv``: ``timestamp [ns], w_x, w_y, w_z, a_x, a_y, a_z``."""
+    path = Path(path)
+    t, vals = _load_csv(path, 7)
+    if vals.shape[1] < 6:
+        raise DataError(path, f"expected 7 columns, got {vals.shape[1] + 1}")
+    _check_increasing(path, t)
+    return ImuSamples(t, np.ascontiguousarray(vals[:, 0:3]), np.ascontiguousarray(vals[:, 3:6]))
+
+
+def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) in w, x, y, z order to rotation matrices (N, 3, 3)."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) to unit quaternions (N, 4) w, x, y, z with w >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    xyzw = Rotation.from_matrix(R).as_quat()
+    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    wxyz *= np.where(wxyz[:, :1] < 0, -1.0, 1.0)
+    return wxyz
+
+
+def read_groundtruth(path: str | Path) -> GroundTruth:
+    """Ground truth: ASL CSV with 17 (pose, velocity, biases) or 8 (pose) columns, or TUM text.
+
+    ASL quaternions are w, x, y, z; TUM lines are ``t tx ty tz qx qy qz qw`` with t in seconds.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise GroundTruthError(path, "file not found")
+    if path.suffix.lower() in (".txt", ".tum"):
+        return _read_tum(path)
+    t, vals = _load_csv(path, 8, GroundTruthError)
+    if vals.shape[1] not in (7, 16):
+        raise GroundTruthError(path, f"expected 8 or 17 columns, got {vals.shape[1] + 1}")
+    _check_increasing(path, t)
+    p = vals[:, 0:3]
+    R = quat_wxyz_to_matrix(vals[:, 3:7])
+    if vals.shape[1] == 16:
+        return GroundTruth(t, p, R, vals[:, 7:10].copy(), vals[:, 10:13].copy(), vals[:, 13:16].copy())
+    return GroundTruth(t, p, R)
+
+
+def _read_tum(path: Path) -> GroundTruth:
+    try:
+        data = np.loadtxt(path, comments="#", ndmin=2)
+    except ValueError as exc:
+        raise GroundTruthError(path, f"malformed TUM trajectory ({exc})") from None
+    if data.shape[0] == 0 or data.shape[1] != 8:
+        raise GroundTruthError(path, f"TUM trajectory needs 8 columns, got {data.shape[1]}")
+    t = np.round(data[:, 0] * 1e9).astype(np.int64)
+    _check_increasing(path, t)
+    q_wxyz = np.concatenate([data[:, 7:8], data[:, 4:7]], axis=1)
+    return GroundTruth(t, data[:, 1:4].copy(), quat_wxyz_to_matrix(q_wxyz))
+
+
+def read_yaml(path: str | Path, error: type[DataError] = CalibrationError) -> dict:
+    """A YAML mapping (OpenCV's ``%YAML:1.0`` header tolerated), or a clear error."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(path, "file not found")
+    text = path.read_text()
+    if text.startswith("%YAML"):
+        text = text.split("\n", 1)[1]
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(path, f"malformed YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise error(path, "expected a YAML mapping")
+    return data
+
+
+def read_imu_noise(path: str | Path) -> ImuNoise:
+    """Noise densities and random walks from an ASL ``imu0/sensor.yaml``."""
+    data = read_yaml(path)
+    keys = (
+        "gyroscope_noise_density", "gyroscope_random_walk",
+        "accelerometer_noise_density", "accelerometer_random_walk",
+    )
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise CalibrationError(path, f"missing keys {missing}")
+    try:
+        vals = [float(data[k]) for k in keys]
+        rate = float(data.get("rate_hz", 200.0))
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(path, f"non-numeric noise parameter ({exc})") from None
+    if any(v <= 0 for v in vals):
+        raise CalibrationError(path, "noise parameters must be positive")
+    return ImuNoise(*vals, rate_hz=rate)

@@ -1,0 +1,31 @@
+"""Shared test fixtures: where the real data lives, and skips when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("AVIO_SHARED_DATA", REPO.parent / "shared" / "data"))
+EUROC_MH01 = SHARED_DATA / "euroc" / "MH_01_easy_frames_100-699"
+EUROC_V101_STATIC = SHARED_DATA / "euroc" / "V1_01_easy_static_95"
+EUROC_IMU_GT = SHARED_DATA / "euroc_imu_gt"
+
+
+def require(path: Path) -> Path:
+    """Skip the calling test cleanly when a real-data folder is not on this machine."""
+    if not path.exists():
+        pytest.skip(f"real data not available: {path}")
+    return path
+
+
+@pytest.fixture
+def mh01() -> Path:
+    return require(EUROC_MH01)
+
+
+@pytest.fixture
+def imu_gt_root() -> Path:
+    return require(EUROC_IMU_GT)
