@@ -8,6 +8,7 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 
 option(AVIO_BUILD_TESTS "Build the C++ unit tests (ctest)" ON)
+option(AVIO_COPY_MODULE_TO_SOURCE "Standalone build: copy the module into avio/ for in-place use" ON)
 
 find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
 
@@ -34,7 +35,7 @@ pybind11_add_module(_cpp MODULE ${AVIO_BINDING_SOURCES})
 target_link_libraries(_cpp PRIVATE avio_kernels)
 target_compile_options(_cpp PRIVATE -O3)
 install(TARGETS _cpp LIBRARY DESTINATION avio)
-if(NOT SKBUILD)
+if(NOT SKBUILD AND AVIO_COPY_MODULE_TO_SOURCE)
   # Standalone build: drop a copy next to the sources so the checkout is importable as is.
   add_custom_command(TARGET _cpp POST_BUILD
     COMMAND ${CMAKE_COMMAND} -E copy $<TARGET_FILE:_cpp> ${CMAKE_CURRENT_SOURCE_DIR}/avio/)
