@@ -42,5 +42,9 @@ class WeightsError(DataError):
     """Missing or incompatible network weights."""
 
 
+class EvaluationError(AvioError):
+    """Trajectories that cannot be evaluated (no overlap in time, too few poses)."""
+
+
 class ConfigError(AvioError):
     """Invalid configuration or command-line combination."""

@@ -7,11 +7,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from avio.errors import CalibrationError, DataError, GroundTruthError, TimestampError
 from avio.data.types import GroundTruth, ImuNoise, ImuSamples
+from avio.errors import CalibrationError, DataError, GroundTruthError, TimestampError
 
 
-def _load_csv(path: Path, min_cols: int, error: type[DataError] = DataError) -> np.ndarray:
+def _load_csv(
+    path: Path, min_cols: int, error: type[DataError] = DataError
+) -> tuple[np.ndarray, np.ndarray]:
     """Numeric rows of an ASL CSV (``#`` header skipped); timestamps kept exact as int64."""
     if not path.is_file():
         raise error(path, "file not found")
@@ -24,7 +26,9 @@ def _load_csv(path: Path, min_cols: int, error: type[DataError] = DataError) -> 
                     continue
                 parts = line.replace(" ", "").split(",")
                 if len(parts) < min_cols:
-                    raise error(path, f"line {lineno}: expected {min_cols} columns, got {len(parts)}")
+                    raise error(
+                        path, f"line {lineno}: expected {min_cols} columns, got {len(parts)}"
+                    )
                 rows.append(parts)
     except UnicodeDecodeError as exc:
         raise error(path, f"not a text CSV file ({exc.reason})") from None
@@ -106,7 +110,8 @@ def read_groundtruth(path: str | Path) -> GroundTruth:
     p = vals[:, 0:3]
     R = quat_wxyz_to_matrix(vals[:, 3:7])
     if vals.shape[1] == 16:
-        return GroundTruth(t, p, R, vals[:, 7:10].copy(), vals[:, 10:13].copy(), vals[:, 13:16].copy())
+        v, bg, ba = vals[:, 7:10].copy(), vals[:, 10:13].copy(), vals[:, 13:16].copy()
+        return GroundTruth(t, p, R, v, bg, ba)
     return GroundTruth(t, p, R)
 
 

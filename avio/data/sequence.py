@@ -1,0 +1,501 @@
+"""One interface over ASL folders (EuRoC, TUM-VI, synthetic) and ROS1 bags: ``open_sequence``.
+
+A :class:`Sequence` holds the timestamps, the IMU log, the calibration and the ground truth;
+images are read, undistorted and resized only when a frame is asked for (full sequences are
+gigabytes). Each :class:`~avio.data.types.Frame` carries the IMU samples since the previous
+frame with both boundary samples interpolated (``avio.data.imu_interp.imu_between``), so the
+intervals of consecutive frames tile time exactly.
+
+Which frames a sequence exposes: only those whose timestamp lies within the IMU's time span
+(a frame before the first or after the last IMU sample cannot be propagated to), then
+``start:stop`` over those. The first exposed frame carries a single IMU sample, interpolated at
+its own time. On opening, the IMU is checked over the frames' time span: no gap between samples
+longer than ``max_imu_gap_s``, and at least one raw sample in every frame interval.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from avio.data.calibration import CameraCalibration, read_camera_calibration
+from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise, read_yaml
+from avio.data.imu_interp import imu_between, interpolate_imu
+from avio.data.types import Frame, GroundTruth, ImuNoise, ImuSamples, PinholeCamera
+from avio.data.undistort import Undistorter
+from avio.errors import (
+    CalibrationError,
+    ConfigError,
+    DataError,
+    ImageError,
+    ImuGapError,
+    TimestampError,
+)
+
+
+class FrameSource(Protocol):
+    """What a container (ASL folder, ROS bag) provides; :class:`Sequence` does the rest."""
+
+    path: Path  # the folder or bag, for messages
+    times_ns: np.ndarray  # (M,) int64 raw frame times, strictly increasing
+    imu: ImuSamples
+    imu_path: Path  # the file the IMU came from, for messages
+    has_depth: bool
+
+    def read_image(self, k: int) -> np.ndarray:
+        """Raw frame ``k`` as (H, W) uint8."""
+
+    def iter_images(self, ks: np.ndarray) -> Iterator[np.ndarray]:
+        """Raw frames ``ks`` (increasing) in order, as efficiently as the container allows."""
+
+    def read_depth(self, k: int) -> np.ndarray:
+        """Raw depth of frame ``k`` as (H, W) float32 metres (0 = invalid)."""
+
+    def check_depth(self, ks: np.ndarray) -> None:
+        """TimestampError unless frames ``ks`` all have a depth map (no-op without depth)."""
+
+    def image_name(self, k: int) -> str:
+        """Where frame ``k`` comes from, for messages."""
+
+    def close(self) -> None:
+        """Release open files."""
+
+
+def to_gray8(image: np.ndarray, source: str | Path) -> np.ndarray:
+    """Grayscale uint8 from gray/BGR(A) uint8 or uint16 (16-bit scaled by 1/256, as TUM-VI)."""
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        image = cv2.cvtColor(image, code)
+    elif image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim != 2:
+        raise ImageError(source, f"expected a grayscale or colour image, got shape {image.shape}")
+    if image.dtype == np.uint16:
+        return (image >> 8).astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise ImageError(source, f"unsupported pixel type {image.dtype} (need 8 or 16 bit)")
+    return np.ascontiguousarray(image)
+
+
+def read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """An image file through OpenCV, or an ImageError saying it is missing or corrupt."""
+    if not path.is_file():
+        raise ImageError(path, "image file not found")
+    try:
+        buf = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise ImageError(path, f"unreadable ({exc.strerror})") from None
+    image = cv2.imdecode(buf, flags) if buf.size else None
+    if image is None:
+        raise ImageError(path, "corrupt or not an image (OpenCV could not decode it)")
+    return image
+
+
+def _read_file_list(csv_path: Path) -> tuple[np.ndarray, list[str]]:
+    """ASL ``data.csv`` of an image stream: timestamps [ns] and file names, increasing."""
+    if not csv_path.is_file():
+        raise DataError(csv_path, "file not found")
+    times, names = [], []
+    for lineno, line in enumerate(csv_path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) < 2 or not parts[1]:
+            raise DataError(csv_path, f"line {lineno}: expected 'timestamp,filename'")
+        try:
+            times.append(int(parts[0]))
+        except ValueError:
+            raise DataError(
+                csv_path, f"line {lineno}: timestamp {parts[0]!r} is not an integer"
+            ) from None
+        names.append(parts[1])
+    if not times:
+        raise DataError(csv_path, "no data rows")
+    t = np.asarray(times, dtype=np.int64)
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise TimestampError(
+            csv_path, f"timestamps not increasing at entry {i + 2}: {t[i]} then {t[i + 1]}"
+        )
+    return t, names
+
+
+class AslFolderSource:
+    """An ASL folder (``mav0/cam0``, ``mav0/imu0``, optional ``mav0/depth0``)."""
+
+    def __init__(self, root: Path) -> None:
+        self.path = root
+        self.mav0 = asl_mav0(root)
+        cam = self.mav0 / "cam0"
+        self.times_ns, names = _read_file_list(cam / "data.csv")
+        self._images = [cam / "data" / n for n in names]
+        missing = [p for p in self._images if not p.is_file()]
+        if missing:
+            raise ImageError(missing[0], f"image file not found ({len(missing)} missing in total)")
+        self.imu_path = self.mav0 / "imu0" / "data.csv"
+        self.imu = read_imu_csv(self.imu_path)
+        depth = self.mav0 / "depth0"
+        self.has_depth = (depth / "data.csv").is_file()
+        self._depth: dict[int, Path] = {}
+        self.depth_scale = 1.0
+        if self.has_depth:
+            self._open_depth(depth)
+
+    def _open_depth(self, depth: Path) -> None:
+        yaml_path = depth / "sensor.yaml"
+        data = read_yaml(yaml_path)
+        try:
+            self.depth_scale = float(data["depth_scale"])
+        except KeyError:
+            raise CalibrationError(yaml_path, "missing key 'depth_scale'") from None
+        except (TypeError, ValueError):
+            raise CalibrationError(
+                yaml_path, f"depth_scale is not numeric: {data['depth_scale']!r}"
+            ) from None
+        if not self.depth_scale > 0:
+            raise CalibrationError(
+                yaml_path, f"depth_scale must be positive, got {self.depth_scale}"
+            )
+        t, names = _read_file_list(depth / "data.csv")
+        by_time = dict(zip(t.tolist(), names, strict=True))
+        for k, tk in enumerate(self.times_ns.tolist()):
+            if tk in by_time:
+                self._depth[k] = depth / "data" / by_time[tk]
+
+    def check_depth(self, ks: np.ndarray) -> None:
+        if not self.has_depth:
+            return
+        missing = [int(k) for k in ks if int(k) not in self._depth]
+        if missing:
+            raise TimestampError(
+                self.mav0 / "depth0" / "data.csv",
+                f"{len(missing)} frames have no depth map with the same timestamp "
+                f"(first: {self.times_ns[missing[0]]})",
+            )
+
+    def read_image(self, k: int) -> np.ndarray:
+        return to_gray8(read_png(self._images[k]), self._images[k])
+
+    def iter_images(self, ks: np.ndarray) -> Iterator[np.ndarray]:
+        for k in ks:
+            yield self.read_image(int(k))
+
+    def read_depth(self, k: int) -> np.ndarray:
+        path = self._depth[k]
+        raw = read_png(path)
+        if raw.dtype != np.uint16 or raw.ndim != 2:
+            raise ImageError(
+                path, f"depth must be a 16-bit single-channel PNG, got {raw.dtype} {raw.shape}"
+            )
+        return raw.astype(np.float32) / np.float32(self.depth_scale)
+
+    def image_name(self, k: int) -> str:
+        return str(self._images[k])
+
+    def close(self) -> None:
+        pass
+
+
+def asl_mav0(root: Path) -> Path:
+    """The ``mav0`` folder of an ASL sequence given its root or ``mav0`` itself."""
+    if (root / "mav0" / "cam0").is_dir():
+        return root / "mav0"
+    if (root / "cam0").is_dir():
+        return root
+    raise DataError(root, "not an ASL sequence folder (no mav0/cam0)")
+
+
+def find_calibration(root: Path) -> Path:
+    """Default calibration of an ASL folder: a Kalibr camchain if shipped, else cam0/sensor.yaml.
+
+    TUM-VI ships ``dso/camchain.yaml`` (the authoritative equidistant calibration); EuRoC and
+    the synthetic sequences ship ``mav0/cam0/sensor.yaml``.
+    """
+    mav0 = asl_mav0(root)
+    for cand in (mav0.parent / "dso" / "camchain.yaml", mav0.parent / "camchain.yaml"):
+        if cand.is_file():
+            return cand
+    sensor = mav0 / "cam0" / "sensor.yaml"
+    if not sensor.is_file():
+        raise CalibrationError(sensor, "file not found (pass calib= a sensor.yaml or camchain)")
+    return sensor
+
+
+def find_groundtruth(mav0: Path) -> Path | None:
+    """EuRoC ``state_groundtruth_estimate0`` or TUM-VI ``mocap0`` data.csv, if present."""
+    for name in ("state_groundtruth_estimate0", "mocap0"):
+        cand = mav0 / name / "data.csv"
+        if cand.is_file():
+            return cand
+    return None
+
+
+def find_imu_noise(mav0: Path | None, calib_path: Path) -> Path | None:
+    """IMU noise file: ``mav0/imu0/sensor.yaml``, or beside the calibration (Kalibr/TUM-VI)."""
+    cands = []
+    if mav0 is not None:
+        cands.append(mav0 / "imu0" / "sensor.yaml")
+    cands += [
+        calib_path.parent.parent / "imu0" / "sensor.yaml",  # a EuRoC cam0/sensor.yaml
+        calib_path.parent / "imu_config.yaml",  # TUM-VI dso/
+        calib_path.parent / "imu.yaml",  # Kalibr
+    ]
+    return next((c for c in cands if c.is_file()), None)
+
+
+class Sequence:
+    """A calibrated, undistorted image stream with its IMU and ground truth (see module doc)."""
+
+    def __init__(
+        self,
+        source: FrameSource,
+        calib: CameraCalibration,
+        *,
+        resize: tuple[int, int] | None = None,
+        groundtruth: GroundTruth | None = None,
+        groundtruth_path: Path | None = None,
+        imu_noise: ImuNoise | None = None,
+        max_imu_gap_s: float | None = 0.05,
+        start: int = 0,
+        stop: int | None = None,
+    ) -> None:
+        self._source = source
+        self.path: Path = source.path
+        self.calibration = calib
+        self.raw_camera_model: str = calib.camera_model
+        self._undistort = Undistorter(calib, resize)
+        self.camera: PinholeCamera = self._undistort.camera
+        self.T_bc: np.ndarray = calib.T_bc.copy()
+        self.imu: ImuSamples = source.imu
+        self.imu_noise = imu_noise
+        self.groundtruth = groundtruth
+        self.groundtruth_path = groundtruth_path
+        self.max_imu_gap_s = max_imu_gap_s
+        t_imu = self.imu.t_ns
+        inside = np.nonzero((source.times_ns >= t_imu[0]) & (source.times_ns <= t_imu[-1]))[0]
+        if inside.size == 0:
+            raise TimestampError(
+                source.imu_path,
+                f"no frame lies within the IMU's time span [{t_imu[0]}, {t_imu[-1]}] ns "
+                f"(frames span [{source.times_ns[0]}, {source.times_ns[-1]}] ns)",
+            )
+        self.frames_outside_imu = int(source.times_ns.size - inside.size)
+        for name, val in (("start", start), ("stop", stop)):
+            if val is not None and not isinstance(val, int | np.integer):
+                raise ConfigError(f"{name} must be an integer, got {val!r}")
+        self._raw = inside[start:stop]
+        if self._raw.size == 0:
+            raise ConfigError(
+                f"start={start}, stop={stop} selects no frame of {inside.size} within the IMU span"
+            )
+        self.frame_times_ns: np.ndarray = source.times_ns[self._raw]
+        self._check_imu()
+        source.check_depth(self._raw)
+
+    # --- checks -------------------------------------------------------------------------------
+    def _check_imu(self) -> None:
+        t = self.imu.t_ns
+        t0, t1 = int(self.frame_times_ns[0]), int(self.frame_times_ns[-1])
+        if self.max_imu_gap_s is not None:
+            if not self.max_imu_gap_s > 0:
+                raise ConfigError(
+                    f"max_imu_gap_s must be positive or None, got {self.max_imu_gap_s}"
+                )
+            i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+            i1 = int(np.searchsorted(t, t1, side="left"))
+            seg = t[i0 : i1 + 1]
+            gaps = np.diff(seg)
+            limit = self.max_imu_gap_s * 1e9
+            if gaps.size and gaps.max() > limit:
+                j = int(np.argmax(gaps))
+                raise ImuGapError(
+                    self._source.imu_path,
+                    f"IMU gap of {gaps[j] * 1e-9:.4f} s between samples {seg[j]} and {seg[j + 1]} "
+                    f"exceeds max_imu_gap_s={self.max_imu_gap_s}",
+                )
+        ft = self.frame_times_ns
+        counts = np.searchsorted(t, ft[1:], side="right") - np.searchsorted(t, ft[:-1], side="left")
+        empty = np.nonzero(counts == 0)[0]
+        if empty.size:
+            i = int(empty[0])
+            raise ImuGapError(
+                self._source.imu_path,
+                f"no IMU sample between frames {i} and {i + 1} ({ft[i]} to {ft[i + 1]} ns)",
+            )
+
+    # --- access -------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self._raw.size)
+
+    def __enter__(self) -> Sequence:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the container's open files (bags keep one open)."""
+        self._source.close()
+
+    @property
+    def has_depth(self) -> bool:
+        """True for sequences with a ``depth0`` stream (synthetic ones)."""
+        return bool(self._source.has_depth)
+
+    def imu_for_frame(self, i: int) -> ImuSamples:
+        """IMU from frame ``i - 1`` to frame ``i`` with interpolated ends; one sample for i = 0."""
+        t = int(self.frame_times_ns[i])
+        if i == 0:
+            g, a = interpolate_imu(self.imu, t)
+            return ImuSamples(np.array([t], dtype=np.int64), g[None], a[None])
+        return imu_between(self.imu, int(self.frame_times_ns[i - 1]), t)
+
+    def _make_frame(self, i: int, raw_image: np.ndarray) -> Frame:
+        k = int(self._raw[i])
+        name = self._source.image_name(k)
+        image = self._undistort.image(raw_image, name)
+        depth = None
+        if self._source.has_depth:
+            depth = self._undistort.depth(self._source.read_depth(k), name)
+        return Frame(
+            i,
+            int(self.frame_times_ns[i]),
+            image,
+            self.imu_for_frame(i),
+            depth,
+            extras={"source_index": k, "source": name},
+        )
+
+    def frame(self, i: int) -> Frame:
+        """Frame ``i`` (0-based within this sequence; negative counts from the end)."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} out of range for a sequence of {n} frames")
+        i %= n
+        return self._make_frame(i, self._source.read_image(int(self._raw[i])))
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i, raw in enumerate(self._source.iter_images(self._raw)):
+            yield self._make_frame(i, raw)
+
+    # --- summary ------------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """Facts about the sequence as a JSON-ready dict (what ``inspect_sequence`` prints)."""
+        ft = self.frame_times_ns
+        t0, t1 = int(ft[0]), int(ft[-1])
+        dt_cam = np.diff(ft)
+        lo = int(np.searchsorted(self.imu.t_ns, t0, side="left"))
+        hi = int(np.searchsorted(self.imu.t_ns, t1, side="right"))
+        dt_imu = np.diff(self.imu.t_ns[lo:hi])
+        cam = self.camera
+        calib = self.calibration
+        out = {
+            "path": str(self.path),
+            "frames": len(self),
+            "frames_outside_imu": self.frames_outside_imu,
+            "start_time_ns": t0,
+            "end_time_ns": t1,
+            "duration_s": (t1 - t0) * 1e-9,
+            "camera_hz": _rate(dt_cam),
+            "imu_hz": _rate(dt_imu),
+            "imu_samples": int(hi - lo),
+            "resolution": [cam.width, cam.height],
+            "raw_resolution": [calib.width, calib.height],
+            "camera_model": self.raw_camera_model,
+            "distortion": calib.distortion.tolist(),
+            "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy],
+            "raw_intrinsics": [calib.fx, calib.fy, calib.cx, calib.cy],
+            "calibration": str(calib.source),
+            "has_depth": self.has_depth,
+            "has_imu_noise": self.imu_noise is not None,
+            "has_groundtruth": self.groundtruth is not None,
+            "groundtruth": None if self.groundtruth_path is None else str(self.groundtruth_path),
+            "path_length_m": None,
+            "groundtruth_has_biases": None,
+        }
+        if self.groundtruth is not None:
+            out["path_length_m"] = path_length(self.groundtruth, t0, t1)
+            out["groundtruth_has_biases"] = self.groundtruth.has_biases
+        return out
+
+
+def _rate(dt_ns: np.ndarray) -> float | None:
+    """Rate in Hz from the median sample spacing (robust to a few dropped samples)."""
+    if dt_ns.size == 0:
+        return None
+    return float(1e9 / np.median(dt_ns))
+
+
+def path_length(gt: GroundTruth, t0_ns: int, t1_ns: int) -> float:
+    """Length in metres of the ground-truth path between two times (0 if under two poses)."""
+    m = (gt.t_ns >= t0_ns) & (gt.t_ns <= t1_ns)
+    p = gt.p_wb[m]
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def open_sequence(
+    path: str | Path,
+    *,
+    calib: str | Path | None = None,
+    camera_model: str | None = None,
+    resize: tuple[int, int] | None = None,
+    groundtruth: str | Path | None = None,
+    imu_calib: str | Path | None = None,
+    max_imu_gap_s: float | None = 0.05,
+    start: int = 0,
+    stop: int | None = None,
+    image_topic: str = "/cam0/image_raw",
+    imu_topic: str = "/imu0",
+) -> Sequence:
+    """Open an ASL folder or a ROS1 ``.bag`` (which needs ``calib``) as a :class:`Sequence`.
+
+    ``camera_model`` ('radtan' or 'equidistant') overrides the distortion model of the file;
+    ``resize`` is the output (width, height); ``groundtruth`` a CSV/TUM file (default: the
+    folder's own); ``imu_calib`` an IMU noise YAML (default: found beside the data).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataError(path, "no such file or folder")
+    mav0: Path | None = None
+    if path.is_file():
+        if path.suffix.lower() != ".bag":
+            raise DataError(path, "expected an ASL folder or a ROS1 .bag file")
+        if calib is None:
+            raise CalibrationError(
+                path, "a ROS bag carries no calibration: pass calib (--calib), a sensor.yaml"
+            )
+        from avio.data.rosbag import RosbagSource
+
+        source: FrameSource = RosbagSource(path, image_topic=image_topic, imu_topic=imu_topic)
+    else:
+        mav0 = asl_mav0(path)
+        source = AslFolderSource(path)
+    try:
+        calib_path = Path(calib) if calib is not None else find_calibration(path)
+        calibration = read_camera_calibration(calib_path, camera_model)
+        gt_path = Path(groundtruth) if groundtruth is not None else None
+        if gt_path is None and mav0 is not None:
+            gt_path = find_groundtruth(mav0)
+        gt = read_groundtruth(gt_path) if gt_path is not None else None
+        noise_path = Path(imu_calib) if imu_calib is not None else find_imu_noise(mav0, calib_path)
+        noise = read_imu_noise(noise_path) if noise_path is not None else None
+        return Sequence(
+            source,
+            calibration,
+            resize=resize,
+            groundtruth=gt,
+            groundtruth_path=gt_path,
+            imu_noise=noise,
+            max_imu_gap_s=max_imu_gap_s,
+            start=start,
+            stop=stop,
+        )
+    except BaseException:
+        source.close()
+        raise

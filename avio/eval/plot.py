@@ -1,0 +1,70 @@
+"""Trajectory plot: top view (x-y) and height over time, estimate against ground truth (PNG)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from evo.core import metrics
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from avio.eval.metrics import Align, associate_and_align
+from avio.eval.trajectory import Trajectory
+
+
+def plot_trajectory(
+    path_png: str | Path,
+    est: Trajectory,
+    gt: Trajectory | None = None,
+    align: Align = "se3",
+    title: str | None = None,
+) -> Path:
+    """Write a two-panel PNG; with ground truth the estimate is first aligned to it (evo).
+
+    ``est``/``gt`` are anything with ``t_ns``, ``p_wb`` and ``R_wb`` (Trajectory, GroundTruth).
+    The title gets the ATE RMSE when ground truth is given. Written atomically.
+    """
+    path_png = Path(path_png)
+    fig = Figure(figsize=(11, 4.8))
+    FigureCanvasAgg(fig)  # Agg canvas: no display, no pyplot global state
+    ax_xy, ax_z = fig.subplots(1, 2, width_ratios=(1.2, 1))
+    t0 = est.t_ns[0]
+    label = "estimate"
+    if gt is not None:
+        ref, est_al, info = associate_and_align(est.t_ns, est.p_wb, est.R_wb, gt, align)
+        p_est, t_est = est_al.positions_xyz, est_al.timestamps
+        t0_s = min(float(gt.t_ns[0]), float(t0)) * 1e-9
+        g = gt.p_wb
+        ax_xy.plot(g[:, 0], g[:, 1], "k-", lw=1.2, label="ground truth")
+        ax_z.plot(gt.t_ns * 1e-9 - t0_s, g[:, 2], "k-", lw=1.2, label="ground truth")
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((ref, est_al))
+        rmse = ape.get_statistic(metrics.StatisticsType.rmse)
+        label = f"estimate ({align}-aligned, ATE RMSE {rmse:.3f} m)"
+    else:
+        p_est, t_est = est.p_wb, est.t_ns * 1e-9
+        t0_s = float(t0) * 1e-9
+    ax_xy.plot(p_est[:, 0], p_est[:, 1], "-", color="tab:blue", lw=1.2, label=label)
+    ax_xy.plot(p_est[:1, 0], p_est[:1, 1], "o", color="tab:blue", ms=4)
+    ax_xy.set(xlabel="x [m]", ylabel="y [m]", title="top view")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.grid(alpha=0.3)
+    ax_xy.legend(loc="best", fontsize=8)
+    ax_z.plot(t_est - t0_s, p_est[:, 2], "-", color="tab:blue", lw=1.2, label="estimate")
+    ax_z.set(xlabel="time [s]", ylabel="z [m]", title="height")
+    ax_z.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path_png.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path_png.parent, prefix=f".{path_png.stem}.", suffix=".png")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=110)
+        os.replace(tmp, path_png)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path_png

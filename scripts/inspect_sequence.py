@@ -1,0 +1,86 @@
+"""Summarise a sequence (ASL folder or ROS1 bag): frames, rates, camera, ground truth.
+
+python scripts/inspect_sequence.py PATH [--calib FILE] [--groundtruth FILE] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import _bootstrap  # noqa: F401
+
+from avio.data import open_sequence
+from avio.errors import AvioError
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``WIDTHxHEIGHT`` → (width, height)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    return w, h
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("path", help="ASL sequence folder (containing mav0) or ROS1 .bag")
+    ap.add_argument("--calib", help="cam0 sensor.yaml or Kalibr camchain.yaml (needed for bags)")
+    ap.add_argument("--camera-model", choices=("radtan", "equidistant"), help="distortion model")
+    ap.add_argument("--groundtruth", help="ground truth: ASL data.csv or TUM .txt")
+    ap.add_argument("--imu-calib", help="IMU noise YAML (default: found beside the data)")
+    ap.add_argument("--resize", type=parse_size, help="output size WIDTHxHEIGHT")
+    ap.add_argument("--max-imu-gap", type=float, default=0.05, help="seconds (default 0.05)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    try:
+        with open_sequence(
+            args.path,
+            calib=args.calib,
+            camera_model=args.camera_model,
+            groundtruth=args.groundtruth,
+            imu_calib=args.imu_calib,
+            resize=args.resize,
+            max_imu_gap_s=args.max_imu_gap,
+        ) as seq:
+            info = seq.summary()
+    except AvioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(format_summary(info))
+    return 0
+
+
+def format_summary(info: dict) -> str:
+    """A readable multi-line rendering of ``Sequence.summary()``."""
+    w, h = info["resolution"]
+    rw, rh = info["raw_resolution"]
+    fx, fy, cx, cy = info["intrinsics"]
+    lines = [
+        f"sequence     {info['path']}",
+        f"frames       {info['frames']} over {info['duration_s']:.2f} s "
+        f"({info['frames_outside_imu']} outside the IMU span dropped)",
+        f"camera       {info['camera_hz']:.3f} Hz, {info['camera_model']} {rw}x{rh} "
+        f"-> pinhole {w}x{h} (fx {fx:.2f} fy {fy:.2f} cx {cx:.2f} cy {cy:.2f})",
+        f"calibration  {info['calibration']}",
+        f"imu          {info['imu_hz']:.3f} Hz, {info['imu_samples']} samples over the frames"
+        + ("" if info["has_imu_noise"] else " (no noise model)"),
+        f"depth        {'yes' if info['has_depth'] else 'no'}",
+    ]
+    if info["has_groundtruth"]:
+        lines.append(
+            f"ground truth {info['groundtruth']}, path length {info['path_length_m']:.3f} m"
+            + (", with biases" if info["groundtruth_has_biases"] else "")
+        )
+    else:
+        lines.append("ground truth none")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
