@@ -1,0 +1,152 @@
+"""Smooth parametric 6-DoF body trajectories with analytic first and second derivatives.
+
+Position is a centre plus a sum of sinusoids; orientation is
+``R_wb = Rz(yaw) Exp(tilt) B`` with ``B`` the hover attitude (EuRoC-like: body x up, camera
+forward) and yaw and tilt sums of sinusoids, all evaluated at a warped time whose rate is zero
+while hovering and rises with a quintic smoothstep, so the platform rests, then starts. All
+derivatives are analytic, so the IMU synthesised from them is exact up to float rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Hover attitude: body x along world up, body z (EuRoC camera optical axis) along world x.
+HOVER_B = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) skew matrices."""
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+def _coeffs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sin(t)/t, (1-cos t)/t^2, (t-sin t)/t^3 of the angle t=|w|, with Taylor series near 0."""
+    th2 = np.sum(w * w, axis=-1)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    safe = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return a, b, c
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula, batched: (..., 3) -> (..., 3, 3)."""
+    a, b, _ = _coeffs(w)
+    W = hat(w)
+    return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def so3_right_jacobian(w: np.ndarray) -> np.ndarray:
+    """Right Jacobian Jr(w) (GTSAM's ExpmapDerivative): Exp(w + dw) ~ Exp(w) Exp(Jr dw)."""
+    _, b, c = _coeffs(w)
+    W = hat(w)
+    return np.eye(3) - b[..., None, None] * W + c[..., None, None] * (W @ W)
+
+
+def rot_z(yaw: np.ndarray) -> np.ndarray:
+    """(N,) -> (N, 3, 3) rotations about world z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.zeros(yaw.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+    R[..., 2, 2] = 1.0
+    return R
+
+
+@dataclass(frozen=True)
+class Sinusoids:
+    """Sum over k of ``amp[k, d] * sin(2 pi freq[k, d] t + phase[k, d])`` per dimension d."""
+
+    amp: np.ndarray  # (K, D)
+    freq_hz: np.ndarray  # (K, D)
+    phase: np.ndarray  # (K, D)
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value, first and second time derivative, each (N, D)."""
+        w = 2.0 * np.pi * self.freq_hz
+        arg = w[None] * t[:, None, None] + self.phase[None]
+        s, c = np.sin(arg), np.cos(arg)
+        a = self.amp[None]
+        return (a * s).sum(1), (a * w * c).sum(1), -(a * w * w * s).sum(1)
+
+    def scaled_time(self, k: float) -> Sinusoids:
+        """The same curves run ``k`` times faster."""
+        return Sinusoids(self.amp, self.freq_hz * k, self.phase)
+
+
+def time_warp(t: np.ndarray, hover_s: float, ramp_s: float) -> tuple[np.ndarray, ...]:
+    """Warped time tau(t) with rate e = dtau/dt rising from 0 to 1 (quintic smoothstep).
+
+    Returns tau, e, de/dt. Curves evaluated at tau start at rest and speed up smoothly, so the
+    platform hovers for ``hover_s`` and reaches full pace after ``ramp_s`` more seconds.
+    """
+    if ramp_s <= 0:
+        on = t >= hover_s
+        return np.where(on, t - hover_s, 0.0), on.astype(np.float64), np.zeros_like(t)
+    s = np.clip((t - hover_s) / ramp_s, 0.0, 1.0)
+    inside = (s > 0) & (s < 1)
+    e = s**3 * (10 - 15 * s + 6 * s * s)
+    de = np.where(inside, 30 * s * s * (1 - s) ** 2 / ramp_s, 0.0)
+    tau = ramp_s * s**4 * (2.5 - 3 * s + s * s) + np.maximum(t - hover_s - ramp_s, 0.0)
+    return tau, e, de
+
+
+@dataclass(frozen=True)
+class TrajectoryState:
+    """Body states at times ``t`` (s): pose, world velocity and acceleration, body rate."""
+
+    t: np.ndarray  # (N,)
+    p_wb: np.ndarray  # (N, 3)
+    R_wb: np.ndarray  # (N, 3, 3)
+    v_w: np.ndarray  # (N, 3)
+    a_w: np.ndarray  # (N, 3)
+    omega_b: np.ndarray  # (N, 3) angular velocity in the body frame
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """``p = centre + S_p(tau)``, ``R = Rz(yaw0 + S_yaw(tau)) Exp(tilt0 + S_tilt(tau)) B``.
+
+    ``tau`` is the warped time of :func:`time_warp`, so the motion starts from rest.
+    """
+
+    centre: np.ndarray  # (3,)
+    position: Sinusoids  # D = 3
+    yaw0: float
+    yaw: Sinusoids  # D = 1
+    tilt0: np.ndarray  # (3,)
+    tilt: Sinusoids  # D = 3
+    hover_s: float
+    ramp_s: float
+    base: np.ndarray = field(default_factory=HOVER_B.copy)
+
+    def evaluate(self, t: np.ndarray) -> TrajectoryState:
+        """States at times ``t`` (seconds from the trajectory start), all analytic."""
+        t = np.asarray(t, dtype=np.float64)
+        tau, e, de = time_warp(t, self.hover_s, self.ramp_s)
+        e, de = e[:, None], de[:, None]
+        s, ds, dds = self.position.evaluate(tau)
+        p = self.centre[None] + s
+        v = ds * e
+        a = dds * e * e + ds * de
+        y, dy, _ = self.yaw.evaluate(tau)
+        yaw = self.yaw0 + y[:, 0]
+        dyaw = (dy * e)[:, 0]
+        g, dg, _ = self.tilt.evaluate(tau)
+        phi = self.tilt0[None] + g
+        dphi = dg * e
+        E = so3_exp(phi)
+        R = rot_z(yaw) @ E @ self.base
+        ez = np.array([0.0, 0.0, 1.0])
+        w_level = np.einsum("nji,j->ni", E, ez) * dyaw[:, None]  # E^T e_z yaw'
+        w_level += np.einsum("nij,nj->ni", so3_right_jacobian(phi), dphi)
+        omega_b = w_level @ self.base  # B^T w, row-vector form
+        return TrajectoryState(t, p, R, v, a, omega_b)
