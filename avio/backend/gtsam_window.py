@@ -1,0 +1,257 @@
+"""GTSAM sliding-window bundle adjustment: build the factor graph of a Window and run GN steps.
+
+Keys X(k), V(k), B(k) per keyframe and D(p) per patch (``avio.backend.keys``). Factors: one
+reprojection CustomFactor per patch over the C++ kernel (``avio.factors.reprojection``), an
+ImuFactor per interval preintegrated at the predicted bias plus the learned-bias prior
+(``learned`` mode) or CombinedImuFactor (``random_walk``), the marginalisation prior as a
+LinearContainerFactor, or else priors on the first keyframe.
+
+The Gauss-Newton loop is ours, on GTSAM's linearised ``GaussianFactorGraph`` and GTSAM's own
+linear solver (multifrontal elimination): each iteration linearises the graph, adds the fixed
+damping as isotropic zero-mean JacobianFactors sqrt(lambda) I on every variable (the same
+additive lambda the torch replica adds; DPVO damps likewise), solves, and retracts. In visual
+mode the poses of the frames held fixed are constants of the factors, not variables.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from avio.backend.keys import B, D, V, X
+from avio.backend.problem import SolveConfig, check_window_for, imu_params
+from avio.backend.window import STATE_DIM, MarginalPrior, Window
+from avio.factors.bias_prior import bias_prior_factor
+from avio.factors.imu import imu_factor
+from avio.factors.reprojection import ReprojectionCache, VisualProblem, reprojection_factors
+from avio.geometry.se3 import pose_from_gtsam, pose_to_gtsam
+
+
+@dataclass
+class GtsamGraph:
+    """A built window problem: graph, values, the reprojection cache and the variable dims."""
+
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    cache: ReprojectionCache
+    dims: dict[int, int]
+    damping_graph: gtsam.GaussianFactorGraph | None = None
+    damping_value: float = -1.0
+
+
+def visual_problem(window: Window) -> VisualProblem:
+    """The static visual data of a window, as the C++ kernel reads it."""
+    return VisualProblem(window.patch_uv, window.patch_frame, window.edge_patch, window.edge_dst,
+                         window.target_uv, window.weight, window.intrinsics, window.T_bc,
+                         window.image_size)
+
+
+def make_pim(window: Window, k: int, combined: bool = False):  # noqa: ANN201 - gtsam pim
+    """GTSAM preintegration of interval k -> k+1 at the predicted bias of keyframe k."""
+    params = imu_params(window.imu)
+    bias = gtsam.imuBias.ConstantBias(window.bias_pred_acc[k], window.bias_pred_gyro[k])
+    if combined:
+        pim = gtsam.PreintegratedCombinedMeasurements(params.to_gtsam_combined(), bias)
+    else:
+        pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(), bias)
+    for n in np.nonzero(window.imu_mask[k])[0]:
+        pim.integrateMeasurement(window.imu_acc[k, n], window.imu_gyro[k, n],
+                                 float(window.imu_dt[k, n]))
+    return pim
+
+
+def insert_states(window: Window, values: gtsam.Values, with_imu: bool,
+                  fixed: frozenset[int] = frozenset()) -> None:
+    """Insert the window's keyframe states (poses of ``fixed`` frames excepted) and depths."""
+    for k in range(window.n_frames):
+        if k not in fixed:
+            values.insert(X(k), pose_to_gtsam(window.R_wb[k], window.t_wb[k]))
+        if with_imu:
+            values.insert(V(k), np.asarray(window.v_w[k], dtype=np.float64))
+            values.insert(B(k), gtsam.imuBias.ConstantBias(window.bias_acc[k],
+                                                           window.bias_gyro[k]))
+    for p in range(window.n_patches):
+        values.insert(D(p), np.array([float(window.inv_depth[p])]))
+
+
+def prior_container(prior: MarginalPrior) -> gtsam.LinearContainerFactor:
+    """The marginalisation prior as a LinearContainerFactor at its linearisation point.
+
+    The dense quadratic 0.5 |A delta - b|^2 over all the prior's keys is assembled as one
+    HessianFactor (the wrapper only constructs factors of up to 3 keys, so unary and pairwise
+    blocks are summed by ``HessianFactor(GaussianFactorGraph)``).
+    """
+    blocks: list[tuple[int, int, int]] = []  # (key, column, dim)
+    lin = gtsam.Values()
+    for m, k in enumerate(prior.frames):
+        k = int(k)
+        c = m * STATE_DIM
+        blocks += [(X(k), c, 6), (V(k), c + 6, 3), (B(k), c + 9, 6)]
+        lin.insert(X(k), pose_to_gtsam(prior.R_lin[m], prior.t_lin[m]))
+        lin.insert(V(k), prior.v_lin[m].astype(np.float64))
+        lin.insert(B(k), gtsam.imuBias.ConstantBias(prior.ba_lin[m], prior.bg_lin[m]))
+    H = prior.A.T @ prior.A
+    g = prior.A.T @ prior.b
+    f = float(prior.b @ prior.b)
+    parts = gtsam.GaussianFactorGraph()
+    for n, (ki, ci, di) in enumerate(blocks):
+        si = slice(ci, ci + di)
+        parts.push_back(gtsam.HessianFactor(ki, H[si, si], g[si], f if n == 0 else 0.0))
+        for kj, cj, dj in blocks[n + 1:]:
+            sj = slice(cj, cj + dj)
+            parts.push_back(gtsam.HessianFactor(ki, kj, np.zeros((di, di)), H[si, sj],
+                                                np.zeros(di), np.zeros((dj, dj)), np.zeros(dj),
+                                                0.0))
+    return gtsam.LinearContainerFactor(gtsam.HessianFactor(parts), lin)
+
+
+def build_graph(window: Window, config: SolveConfig) -> GtsamGraph:
+    """Factor graph and initial values of a window for the chosen mode."""
+    check_window_for(window, config)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    with_imu = config.uses_imu
+    K = window.n_frames
+    fixed = frozenset(range(min(config.n_fixed, K))) if config.mode == "visual" else frozenset()
+    insert_states(window, values, with_imu, fixed)
+    cache = ReprojectionCache(visual_problem(window), K,
+                              {k: (window.R_wb[k], window.t_wb[k]) for k in fixed})
+    for f in reprojection_factors(cache):
+        graph.add(f)
+    dims: dict[int, int] = {}
+    for k in range(K):
+        if k not in fixed:
+            dims[X(k)] = 6
+        if with_imu:
+            dims[V(k)] = 3
+            dims[B(k)] = 6
+    for p in range(window.n_patches):
+        dims[D(p)] = 1
+    if config.mode != "visual":
+        _add_imu_factors(window, config, graph)
+        if window.prior is not None:
+            graph.add(prior_container(window.prior))
+        else:
+            _add_first_priors(window, config, graph)
+    return GtsamGraph(graph, values, cache, dims)
+
+
+def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
+                     ) -> None:
+    """IMU factors between consecutive keyframes, and the learned-bias priors."""
+    K = window.n_frames
+    for k in range(K - 1):
+        if config.mode == "learned":
+            graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(k), make_pim(window, k)))
+        else:
+            pim = make_pim(window, k, combined=True)
+            graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1),
+                                              pim))
+    if config.mode == "learned":
+        for k in range(K):
+            graph.add(bias_prior_factor(B(k), window.bias_pred_acc[k], window.bias_pred_gyro[k],
+                                        window.imu.bias_prior_sigma_acc,
+                                        window.imu.bias_prior_sigma_gyro))
+
+
+def _add_first_priors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
+                      ) -> None:
+    """Gauge priors on keyframe 0 at its current estimate (no marginalisation prior yet)."""
+    pose_sig = np.array([config.first_rot_sigma] * 3 + [config.first_trans_sigma] * 3)
+    graph.add(gtsam.PriorFactorPose3(X(0), pose_to_gtsam(window.R_wb[0], window.t_wb[0]),
+                                     gtsam.noiseModel.Diagonal.Sigmas(pose_sig)))
+    graph.add(gtsam.PriorFactorVector(V(0), np.asarray(window.v_w[0], dtype=np.float64),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, config.first_vel_sigma)))
+    if config.mode == "random_walk":
+        sig = np.array([config.first_bias_acc_sigma] * 3 + [config.first_bias_gyro_sigma] * 3)
+        graph.add(gtsam.PriorFactorConstantBias(
+            B(0), gtsam.imuBias.ConstantBias(window.bias_acc[0], window.bias_gyro[0]),
+            gtsam.noiseModel.Diagonal.Sigmas(sig)))
+
+
+def damped_linear_graph(built: GtsamGraph, values: gtsam.Values, damping: float
+                        ) -> gtsam.GaussianFactorGraph:
+    """Linearise at ``values`` (cache first) and add the damping factors."""
+    built.cache.update(values)
+    lin = built.graph.linearize(values)
+    if built.damping_graph is None or built.damping_value != damping:
+        built.damping_graph = _damping_graph(built, damping)
+        built.damping_value = damping
+    lin.push_back(built.damping_graph)
+    return lin
+
+
+def _damping_graph(built: GtsamGraph, damping: float) -> gtsam.GaussianFactorGraph:
+    """Zero-mean factors sqrt(damping) I on every variable.
+
+    Linear factors in the tangent space at the current estimate, hence the same at every
+    iteration: built once per graph.
+    """
+    graph = gtsam.GaussianFactorGraph()
+    if damping > 0:
+        s = float(np.sqrt(damping))
+        for key, dim in built.dims.items():
+            graph.push_back(gtsam.JacobianFactor(key, s * np.eye(dim), np.zeros(dim),
+                                                 gtsam.noiseModel.Unit.Create(dim)))
+    return graph
+
+
+def gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.Values:
+    """``iters`` damped GN steps on GTSAM's linear solver; returns the final Values."""
+    values = built.values
+    for _ in range(iters):
+        lin = damped_linear_graph(built, values, damping)
+        delta = lin.optimize()
+        values = values.retract(delta)
+    return values
+
+
+def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> Window:
+    """A copy of ``window`` with the states read back from ``values``."""
+    K, P = window.n_frames, window.n_patches
+    R = np.empty((K, 3, 3))
+    t = np.empty((K, 3))
+    for k in range(K):
+        if values.exists(X(k)):
+            R[k], t[k] = pose_from_gtsam(values.atPose3(X(k)))
+        else:  # a frame held fixed in visual mode
+            R[k], t[k] = window.R_wb[k], window.t_wb[k]
+    v, ba, bg = window.v_w.copy(), window.bias_acc.copy(), window.bias_gyro.copy()
+    if with_imu:
+        for k in range(K):
+            v[k] = values.atVector(V(k))
+            b = values.atConstantBias(B(k))
+            ba[k], bg[k] = b.accelerometer(), b.gyroscope()
+    d = np.array([values.atVector(D(p))[0] for p in range(P)])
+    return window.with_states(R, t, v, ba, bg, d)
+
+
+def graph_cost(built: GtsamGraph, values: gtsam.Values) -> float:
+    """Total factor-graph error 0.5 sum |whitened error|^2 at ``values`` (no damping)."""
+    built.cache.update(values)
+    return float(built.graph.error(values))
+
+
+@dataclass
+class GtsamStepResult:
+    """Solution window, final cost and the time of build + linearise + solve (ms)."""
+
+    window: Window
+    cost: float
+    ms: float
+    values: gtsam.Values
+
+
+def solve_window(window: Window, config: SolveConfig, with_cost: bool = True
+                 ) -> GtsamStepResult:
+    """One tracking step: build the graph, run ``config.iters`` GN iterations, read states."""
+    t0 = time.perf_counter()
+    built = build_graph(window, config)
+    values = gauss_newton(built, config.iters, config.damping)
+    ms = (time.perf_counter() - t0) * 1e3
+    out = window_from_values(window, values, config.uses_imu)
+    cost = graph_cost(built, values) if with_cost else float("nan")
+    return GtsamStepResult(out, cost, ms, values)

@@ -1,0 +1,139 @@
+"""Marginalise the oldest keyframe of a window into a Gaussian prior on what remains.
+
+The factors touching the oldest keyframe's states (X0, V0, B0) and the inverse depths anchored
+in it -- their patches' reprojection factors, the first IMU factor, its bias prior, the
+previous marginalisation prior or the first-keyframe priors -- are linearised at the current
+estimate with GTSAM, and the eliminated variables are removed by a Schur complement of that
+linear system (our own, dense: about 250 columns). The result is stored as a ``MarginalPrior``
+(Jacobian form A, b on the surviving keyframes' 15-dim states) which GTSAM reads as a
+``LinearContainerFactor`` and the torch replica as a linear residual, gauge included.
+
+Edges of patches anchored in later keyframes that observe the oldest keyframe are dropped, as
+DPVO drops them: keeping them would couple the surviving inverse depths in the prior and break
+the diagonal depth block that the Schur complement of both solvers relies on.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from avio.backend.gtsam_window import build_graph
+from avio.backend.keys import B, D, V, X
+from avio.backend.problem import SolveConfig
+from avio.backend.window import STATE_DIM, MarginalPrior, Window
+from avio.errors import ConfigError
+
+EIG_FLOOR = 1e-9  # relative eigenvalue floor of the marginal information (gauge directions)
+
+
+def _block_of(key: int) -> tuple[int, int, int] | None:
+    """(frame, column offset, dim) of a keyframe-state key in the 15-dim state, else None."""
+    sym = gtsam.Symbol(key)
+    ch, idx = chr(sym.chr()), int(sym.index())
+    return {"x": (idx, 0, 6), "v": (idx, 6, 3), "b": (idx, 9, 6)}.get(ch)
+
+
+def marginal_information(window: Window, config: SolveConfig
+                         ) -> tuple[list[int], np.ndarray, np.ndarray, dict[int, int]]:
+    """Schur complement of the oldest keyframe's factors: kept keys, H', g', key dims."""
+    if not config.uses_imu:
+        raise ConfigError("marginalisation is implemented for the IMU modes only")
+    built = build_graph(window, config)
+    values = built.values
+    built.cache.update(values)
+    drop = {X(0), V(0), B(0)} | {D(int(p)) for p in np.nonzero(window.patch_frame == 0)[0]}
+    gfg = gtsam.GaussianFactorGraph()
+    for i in range(built.graph.size()):
+        f = built.graph.at(i)
+        if f is None or not (set(f.keys()) & drop):
+            continue
+        if any(chr(gtsam.Symbol(k).chr()) == "d" and k not in drop for k in f.keys()):
+            continue  # a later patch observing keyframe 0: its edges into 0 are dropped
+        gfg.push_back(f.linearize(values))
+    keys = sorted({k for i in range(gfg.size()) for k in gfg.at(i).keys()})
+    m_keys = [k for k in keys if k in drop]
+    s_keys = [k for k in keys if k not in drop]
+    ordering = gtsam.Ordering()
+    for k in m_keys + s_keys:
+        ordering.push_back(k)
+    A, b = gfg.jacobian(ordering)
+    H = A.T @ A
+    g = A.T @ b
+    n_m = sum(built.dims[k] for k in m_keys)
+    Hmm, Hms, Hss = H[:n_m, :n_m], H[:n_m, n_m:], H[n_m:, n_m:]
+    Hmm_inv = np.linalg.pinv(Hmm, hermitian=True)
+    H_s = Hss - Hms.T @ Hmm_inv @ Hms
+    g_s = g[n_m:] - Hms.T @ Hmm_inv @ g[:n_m]
+    return s_keys, 0.5 * (H_s + H_s.T), g_s, built.dims
+
+
+def marginalize_oldest(window: Window, config: SolveConfig) -> Window:
+    """The window without keyframe 0, carrying the marginalisation prior on the rest."""
+    if window.n_frames < 2:
+        raise ConfigError("cannot marginalise the only keyframe of a window")
+    s_keys, H_s, g_s, dims = marginal_information(window, config)
+    frames = sorted({_block_of(k)[0] for k in s_keys})
+    M = len(frames)
+    col_of = {f: m * STATE_DIM for m, f in enumerate(frames)}
+    n = M * STATE_DIM
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    idx = []
+    for k in s_keys:
+        f, off, dim = _block_of(k)
+        idx.extend(range(col_of[f] + off, col_of[f] + off + dim))
+    idx = np.array(idx)
+    H[np.ix_(idx, idx)] = H_s
+    g[idx] = g_s
+    # Jacobian form: H = A^T A, g = A^T b, from the eigen-decomposition (gauge-safe).
+    lam, U = np.linalg.eigh(H)
+    keep = lam > EIG_FLOOR * max(lam.max(), 1e-300)
+    A = np.sqrt(lam[keep])[:, None] * U[:, keep].T
+    b_vec = (U[:, keep].T @ g) / np.sqrt(lam[keep])
+    # Linearisation point: the current estimate of the surviving frames (re-indexed by -1).
+    fr = np.array(frames)
+    prior = MarginalPrior(
+        frames=fr - 1, A=A, b=b_vec, R_lin=window.R_wb[fr].copy(), t_lin=window.t_wb[fr].copy(),
+        v_lin=window.v_w[fr].copy(), ba_lin=window.bias_acc[fr].copy(),
+        bg_lin=window.bias_gyro[fr].copy())
+    out = drop_oldest(window)
+    out.prior = prior
+    out.validate()
+    return out
+
+
+def drop_oldest(window: Window) -> Window:
+    """The window without keyframe 0, its patches, the edges into it and its IMU interval."""
+    keep_p = window.patch_frame != 0
+    new_index = np.cumsum(keep_p) - 1
+    keep_e = keep_p[window.edge_patch] & (window.edge_dst != 0)
+    w = window.copy()
+    K = window.n_frames
+    sl = slice(1, K)
+    return Window(
+        t_ns=w.t_ns[sl], R_wb=w.R_wb[sl], t_wb=w.t_wb[sl], v_w=w.v_w[sl],
+        bias_acc=w.bias_acc[sl], bias_gyro=w.bias_gyro[sl], inv_depth=w.inv_depth[keep_p],
+        patch_uv=w.patch_uv[keep_p], patch_frame=w.patch_frame[keep_p] - 1,
+        edge_patch=new_index[w.edge_patch[keep_e]], edge_dst=w.edge_dst[keep_e] - 1,
+        target_uv=w.target_uv[keep_e], weight=w.weight[keep_e], intrinsics=w.intrinsics,
+        image_size=w.image_size, T_bc=w.T_bc, imu_acc=w.imu_acc[1:], imu_gyro=w.imu_gyro[1:],
+        imu_dt=w.imu_dt[1:], imu_mask=w.imu_mask[1:], bias_pred_acc=w.bias_pred_acc[sl],
+        bias_pred_gyro=w.bias_pred_gyro[sl], imu=w.imu, prior=None)
+
+
+def prior_error(window: Window) -> float:
+    """0.5 |A delta - b|^2 of the window's prior at its current states (0 without prior)."""
+    p = window.prior
+    if p is None:
+        return 0.0
+    from avio.backend.gtsam_window import prior_container
+    from avio.geometry.se3 import pose_to_gtsam
+
+    values = gtsam.Values()
+    for k in p.frames:
+        k = int(k)
+        values.insert(X(k), pose_to_gtsam(window.R_wb[k], window.t_wb[k]))
+        values.insert(V(k), window.v_w[k].astype(np.float64))
+        values.insert(B(k), gtsam.imuBias.ConstantBias(window.bias_acc[k], window.bias_gyro[k]))
+    return float(prior_container(p).error(values))

@@ -1,0 +1,56 @@
+"""Damped Schur-complement solve of a GN system with one scalar (inverse depth) per patch.
+
+Damping is a fixed additive lambda on every free variable, i.e. (H + lambda I) dx = g, the
+same as the GTSAM side adds as isotropic zero-mean Jacobian factors (see ``gtsam_window``).
+The reduced state system is solved by Cholesky; should Cholesky fail (float32 round-off on a
+near-singular system), the solve is retried once, with a RuntimeWarning, with a jitter of 1e-6
+times the largest diagonal entry, so that the step and its gradient stay finite (DPVO's damping
+idea); if that fails too, FloatingPointError.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+
+from avio.backend.visual_terms import NormalEquations
+
+
+def schur_solve(ne: NormalEquations, free: torch.Tensor, damping: float
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solve (H + damping I) [dx; dd] = [g_x; g_d] with dx fixed to 0 where ``free`` is False.
+
+    Returns dx (n,) and dd (P,). Depths seen by no valid edge (H_dd == 0, no damping) get dd = 0.
+    """
+    if damping < 0:
+        raise ValueError(f"damping must be >= 0, got {damping}")
+    idx = free.nonzero()[:, 0]
+    n_free = idx.numel()
+    Hdd = ne.H_dd + damping
+    Hdd_safe = torch.where(Hdd > 0, Hdd, torch.ones_like(Hdd))
+    gd = ne.g_d
+    dx = torch.zeros_like(ne.g_x)
+    if n_free == 0:
+        return dx, torch.where(Hdd > 0, gd / Hdd_safe, torch.zeros_like(gd))
+    Hxx = ne.H_xx[idx][:, idx]
+    Hxd = ne.H_xd[idx]
+    gx = ne.g_x[idx]
+    eye = torch.eye(n_free, dtype=Hxx.dtype, device=Hxx.device)
+    Q = Hxd / Hdd_safe
+    S = Hxx + damping * eye - Q @ Hxd.T
+    S = 0.5 * (S + S.T)
+    y = gx - Q @ gd
+    L, info = torch.linalg.cholesky_ex(S)
+    if int(info) != 0:
+        warnings.warn("reduced GN system not positive definite in "
+                      f"{S.dtype}; retrying with a 1e-6 relative jitter", RuntimeWarning,
+                      stacklevel=2)
+        jitter = 1e-6 * S.diagonal().abs().max().clamp_min(1.0)
+        L, info = torch.linalg.cholesky_ex(S + jitter * eye)
+        if int(info) != 0:
+            raise FloatingPointError("reduced GN system is not positive definite")
+    dx_free = torch.cholesky_solve(y[:, None], L)[:, 0]
+    dx = dx.index_put((idx,), dx_free)
+    dd = torch.where(Hdd > 0, (gd - Hxd.T @ dx_free) / Hdd_safe, torch.zeros_like(gd))
+    return dx, dd

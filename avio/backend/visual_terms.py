@@ -1,0 +1,182 @@
+"""Reprojection residuals with analytic Jacobians in torch, and their Gauss-Newton normal equations.
+
+Same definition as ``avio.geometry.projection.reproject`` (DESIGN.md residual r_v) and the same
+numbers as the C++ kernel ``avio._cpp.reprojection_batch`` used by the GTSAM factors:
+r = p_hat - pi(K, T_c_dst^-1 T_c_src X(uv, d)), T_wc = T_wb T_bc, Jacobians of the predicted pixel
+w.r.t. the right perturbations [rot, trans] of the source and target body poses (GTSAM Pose3
+convention) and w.r.t. the inverse depth. An edge is masked (weight 0, as DPVO does) when the
+point is closer than ``min_depth`` to the target camera, when its projection falls more than
+``margin`` pixels outside the image, or when source and target frames coincide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+MIN_DEPTH = 0.1  # metres in front of the target camera for an edge to count
+MARGIN_PX = 64.0  # pixels outside the image that still count as in view
+
+
+@dataclass
+class EdgeLinearization:
+    """Per-edge residual (E,2), Jacobians of the prediction and the validity mask at one point."""
+
+    residual: torch.Tensor  # target - predicted pixel (E, 2)
+    J: torch.Tensor  # d pred / d [xi_src (6), xi_dst (6), inv_depth (1)]  (E, 2, 13)
+    valid: torch.Tensor  # bool (E,)
+
+    @property
+    def J_src(self) -> torch.Tensor:
+        """d pred / d xi_src (E, 2, 6)."""
+        return self.J[..., 0:6]
+
+    @property
+    def J_dst(self) -> torch.Tensor:
+        """d pred / d xi_dst (E, 2, 6)."""
+        return self.J[..., 6:12]
+
+    @property
+    def J_depth(self) -> torch.Tensor:
+        """d pred / d inv_depth (E, 2)."""
+        return self.J[..., 12]
+
+    def to(self, dtype: torch.dtype) -> EdgeLinearization:
+        """The same linearisation cast to ``dtype`` (the mask stays boolean)."""
+        return EdgeLinearization(self.residual.to(dtype), self.J.to(dtype), self.valid)
+
+
+def image_bounds(intrinsics: torch.Tensor, image_size: tuple[float, float] | None
+                 ) -> tuple[float, float]:
+    """(width, height) of the image; when not given, taken as twice the principal point."""
+    if image_size is not None:
+        return float(image_size[0]), float(image_size[1])
+    return 2.0 * float(intrinsics[2]), 2.0 * float(intrinsics[3])
+
+
+def linearize_edges(
+    R_wb: torch.Tensor, t_wb: torch.Tensor, inv_depth: torch.Tensor,
+    patch_uv: torch.Tensor, patch_frame: torch.Tensor,
+    edge_patch: torch.Tensor, edge_dst: torch.Tensor, target_uv: torch.Tensor,
+    intrinsics: torch.Tensor, T_bc: torch.Tensor,
+    image_size: tuple[float, float] | None = None,
+    min_depth: float = MIN_DEPTH, margin: float = MARGIN_PX,
+) -> EdgeLinearization:
+    """Residuals and analytic Jacobians of every edge at the given poses and inverse depths."""
+    fx, fy, cx, cy = intrinsics.unbind(-1)
+    R_bc, t_bc = T_bc[:3, :3], T_bc[:3, 3]
+    src = patch_frame[edge_patch]
+    dst = edge_dst
+    uv = patch_uv[edge_patch]
+    d = inv_depth[edge_patch]
+    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)
+    X_ci = ray / d[:, None]
+    p_bi = X_ci @ R_bc.T + t_bc
+    Ri, ti, Rj, tj = R_wb[src], t_wb[src], R_wb[dst], t_wb[dst]
+    X_w = (Ri @ p_bi[..., None])[..., 0] + ti
+    RjT = Rj.transpose(-1, -2)
+    q = (RjT @ (X_w - tj)[..., None])[..., 0]
+    X_cj = (q - t_bc) @ R_bc  # R_bc^T (q - t_bc) row-wise
+    z = X_cj[:, 2]
+    in_front = z > min_depth
+    zs = torch.where(in_front, z, torch.ones_like(z))
+    iz = 1.0 / zs
+    xn, yn = X_cj[:, 0] * iz, X_cj[:, 1] * iz
+    pred = torch.stack([fx * xn + cx, fy * yn + cy], -1)
+    zero = torch.zeros_like(iz)
+    J_proj = torch.stack([
+        torch.stack([fx * iz, zero, -fx * xn * iz], -1),
+        torch.stack([zero, fy * iz, -fy * yn * iz], -1),
+    ], -2)  # (E, 2, 3)
+    A = J_proj @ R_bc.T  # d pred / d q  (E, 2, 3)
+    BRi = A @ (RjT @ Ri)  # d pred / d p_bi
+    # Rows of M hat(x) are cross(M_row, x).
+    cross = lambda M, x: torch.linalg.cross(M, x[:, None, :].expand_as(M), dim=-1)  # noqa: E731
+    J_depth = (BRi @ (R_bc @ (-X_ci / d[:, None])[..., None]))
+    J = torch.cat([-cross(BRi, p_bi), BRi, cross(A, q), -A, J_depth], -1)  # (E, 2, 13)
+    width, height = image_bounds(intrinsics, image_size)
+    in_view = ((pred[:, 0] > -margin) & (pred[:, 0] < width + margin)
+               & (pred[:, 1] > -margin) & (pred[:, 1] < height + margin))
+    valid = in_front & in_view & (src != dst) & torch.isfinite(pred).all(-1)
+    residual = torch.where(valid[:, None], target_uv - pred, torch.zeros_like(pred))
+    return EdgeLinearization(residual, J, valid)
+
+
+@dataclass
+class NormalEquations:
+    """Dense GN system over per-frame blocks of size ``block`` and one scalar per patch.
+
+    H_xx (n, n) with n = frames * block, H_xd (n, P), H_dd (P,) diagonal, g_x (n,), g_d (P,);
+    the step solves H dx = g (g = J^T W r with r = target - prediction).
+    """
+
+    H_xx: torch.Tensor
+    H_xd: torch.Tensor
+    H_dd: torch.Tensor
+    g_x: torch.Tensor
+    g_d: torch.Tensor
+    cost: torch.Tensor  # 0.5 * sum w r^2 over valid edges
+
+    def to(self, dtype: torch.dtype) -> NormalEquations:
+        """The same system cast to ``dtype`` (e.g. float64 for the solve of a float32 window)."""
+        return NormalEquations(*(x.to(dtype) for x in (self.H_xx, self.H_xd, self.H_dd,
+                                                        self.g_x, self.g_d, self.cost)))
+
+
+def visual_normal_equations(
+    lin: EdgeLinearization, weight: torch.Tensor, patch_frame: torch.Tensor,
+    edge_patch: torch.Tensor, edge_dst: torch.Tensor, n_frames: int, n_patches: int,
+    block: int = 6,
+) -> NormalEquations:
+    """Scatter the weighted edge terms into the normal equations (pose = first 6 of each block)."""
+    F, P = n_frames, n_patches
+    w = weight * lin.valid[:, None].to(weight.dtype)  # (E, 2)
+    src = patch_frame[edge_patch]
+    dst = edge_dst
+    r = lin.residual
+    dtype, device = r.dtype, r.device
+    Jp, Jd = lin.J[..., :12], lin.J[..., 12]  # poses [src, dst] (E, 2, 12), depth (E, 2)
+    # Pose blocks: edges grouped by (src, dst) pair, padded, one batched GEMM per pair (its
+    # backward is a GEMM too; per-edge outer products are 4-6x slower to differentiate).
+    pair = src * F + dst
+    order = torch.argsort(pair, stable=True)
+    uniq, inverse, counts = torch.unique(pair, return_inverse=True, return_counts=True)
+    U, M = uniq.numel(), int(counts.max()) if counts.numel() else 0
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(order.numel(), device=device) - starts[inverse[order]]
+    pad = torch.zeros(U, M, 2, 12, dtype=dtype, device=device).index_put((inverse, rank), Jp)
+    wpad = torch.zeros(U, M, 2, dtype=dtype, device=device).index_put((inverse, rank), w)
+    A = pad.reshape(U, 2 * M, 12)
+    H_pair = (A * wpad.reshape(U, 2 * M, 1)).transpose(1, 2) @ A  # (U, 12, 12)
+    pi, pj = uniq // F, uniq % F
+    Hb = torch.zeros(F * F, 6, 6, dtype=dtype, device=device)
+    Hb = Hb.index_add(0, pi * F + pi, H_pair[:, :6, :6]).index_add(0, pj * F + pj,
+                                                                   H_pair[:, 6:, 6:])
+    Hb = Hb.index_add(0, pi * F + pj, H_pair[:, :6, 6:]).index_add(0, pj * F + pi,
+                                                                   H_pair[:, 6:, :6])
+    n = F * 6
+    H_xx = Hb.view(F, F, 6, 6).permute(0, 2, 1, 3).reshape(n, n)
+    wr, wJd = w * r, w * Jd
+    gl = Jp[:, 0] * wr[:, :1] + Jp[:, 1] * wr[:, 1:]  # (E, 12)
+    g_x = torch.zeros(F, 6, dtype=dtype, device=device).index_add(
+        0, torch.cat([src, dst]), torch.cat([gl[:, :6], gl[:, 6:]])).reshape(n)
+    hd = Jp[:, 0] * wJd[:, :1] + Jp[:, 1] * wJd[:, 1:]  # (E, 12)
+    H_xd = torch.zeros(F * P, 6, dtype=dtype, device=device).index_add(
+        0, torch.cat([src * P + edge_patch, dst * P + edge_patch]),
+        torch.cat([hd[:, :6], hd[:, 6:]]))
+    H_xd = H_xd.view(F, P, 6).permute(0, 2, 1).reshape(n, P)
+    Hdd = torch.zeros(P, dtype=dtype, device=device).index_add(0, edge_patch, (wJd * Jd).sum(1))
+    gd = torch.zeros(P, dtype=dtype, device=device).index_add(0, edge_patch, (wJd * r).sum(1))
+    cost = 0.5 * (w * r * r).sum()
+    H_xx = 0.5 * (H_xx + H_xx.T)
+    if block != 6:  # embed the pose rows/columns into the per-keyframe state blocks
+        idx = (torch.arange(F, device=device)[:, None] * block
+               + torch.arange(6, device=device)).reshape(-1)
+        m = F * block
+        H_xx = torch.zeros(m, m, dtype=dtype, device=device).index_put(
+            (idx[:, None], idx[None, :]), H_xx)
+        g_x = torch.zeros(m, dtype=dtype, device=device).index_put((idx,), g_x)
+        H_xd = torch.zeros(m, P, dtype=dtype, device=device).index_put((idx,), H_xd)
+    return NormalEquations(H_xx, H_xd, Hdd, g_x, gd, cost)

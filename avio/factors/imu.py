@@ -1,0 +1,73 @@
+"""GTSAM IMU constraints for the back end: ImuFactor at the predicted bias (learned mode, with
+``bias_prior_factor``) or CombinedImuFactor (random-walk mode, the paper's I_RW baseline).
+
+Samples are integrated exactly as ``avio.imu.preintegration`` does (sample k held over
+``t_{k+1} - t_k``), so the torch residuals see the same constraint.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gtsam
+import numpy as np
+
+from avio.data.types import ImuSamples
+from avio.imu.params import ImuParams
+
+BiasLike = gtsam.imuBias.ConstantBias | tuple[Sequence[float], Sequence[float]]
+
+
+def to_constant_bias(bias: BiasLike) -> gtsam.imuBias.ConstantBias:
+    """A ``ConstantBias`` from itself or from an (acc(3), gyro(3)) pair."""
+    if isinstance(bias, gtsam.imuBias.ConstantBias):
+        return bias
+    acc, gyro = bias
+    return gtsam.imuBias.ConstantBias(np.asarray(acc, dtype=np.float64).reshape(3),
+                                      np.asarray(gyro, dtype=np.float64).reshape(3))
+
+
+def _integrate(pim, samples: ImuSamples):  # noqa: ANN001, ANN202 - gtsam pim types
+    if len(samples) < 2:
+        raise ValueError(f"an IMU factor needs at least 2 samples, got {len(samples)}")
+    dts = np.diff(samples.t_ns).astype(np.float64) * 1e-9
+    if np.any(dts <= 0):
+        raise ValueError("IMU timestamps must increase strictly")
+    for k, dt in enumerate(dts):
+        pim.integrateMeasurement(samples.acc[k], samples.gyro[k], float(dt))
+    return pim
+
+
+def make_pim(
+    samples: ImuSamples, bias_acc: Sequence[float], bias_gyro: Sequence[float], params: ImuParams
+) -> gtsam.PreintegratedImuMeasurements:
+    """GTSAM preintegration of one interval at the (predicted) bias, never re-integrated."""
+    pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(),
+                                             to_constant_bias((bias_acc, bias_gyro)))
+    return _integrate(pim, samples)
+
+
+def imu_factor(
+    kx_i: int, kv_i: int, kx_j: int, kv_j: int, kb_i: int,
+    pim: gtsam.PreintegratedImuMeasurements,
+) -> gtsam.ImuFactor:
+    """ImuFactor between pose/velocity keys i and j with bias key b_i (learned-bias mode)."""
+    return gtsam.ImuFactor(kx_i, kv_i, kx_j, kv_j, kb_i, pim)
+
+
+def make_combined_pim(
+    samples: ImuSamples, bias: BiasLike, params: ImuParams
+) -> gtsam.PreintegratedCombinedMeasurements:
+    """GTSAM combined preintegration (bias random walk in the covariance) of one interval."""
+    pim = gtsam.PreintegratedCombinedMeasurements(params.to_gtsam_combined(),
+                                                  to_constant_bias(bias))
+    return _integrate(pim, samples)
+
+
+def combined_imu_factor(
+    kx_i: int, kv_i: int, kx_j: int, kv_j: int, kb_i: int, kb_j: int,
+    samples: ImuSamples, bias: BiasLike, params: ImuParams,
+) -> gtsam.CombinedImuFactor:
+    """CombinedImuFactor (random-walk bias, I_RW baseline) integrated at ``bias``."""
+    pim = make_combined_pim(samples, bias, params)
+    return gtsam.CombinedImuFactor(kx_i, kv_i, kx_j, kv_j, kb_i, kb_j, pim)

@@ -1,0 +1,103 @@
+"""Compare the GTSAM sliding window with the torch Gauss-Newton replica on the same windows.
+
+    python scripts/compare_solvers.py [--data DIR | --window FILE...] [--windows N]
+        [--dtype float64|float32] [--mode learned|random_walk|visual] [--preset cpu|full]
+        [--marginalized] --json OUT
+
+Without --window or --data, windows are synthetic (random scene, smooth trajectory, synthesized
+IMU, perturbed ground truth, noisy edges with outliers). With --data DIR (an ASL sequence with
+ground truth) they follow that sequence: its true keyframe states, raw IMU, calibration and IMU
+noise, with a random scene of points seen from the true cameras (EuRoC has no depth).
+--marginalized first solves a window one keyframe longer and marginalises its oldest keyframe,
+so that the compared window carries a marginalisation prior.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import _bootstrap  # noqa: F401
+import torch
+from tqdm import tqdm
+
+from avio.backend.compare import compare_window, summarize
+from avio.backend.gtsam_window import solve_window
+from avio.backend.marginalization import marginalize_oldest
+from avio.backend.problem import MODES, SolveConfig
+from avio.backend.synthetic_windows import (
+    PRESETS,
+    WindowPreset,
+    make_synthetic_window,
+    windows_from_sequence,
+)
+from avio.backend.window import load_window
+from avio.errors import AvioError
+
+
+def _windows(args: argparse.Namespace, config: SolveConfig):
+    if args.window:
+        for path in args.window:
+            yield load_window(path)
+        return
+    p = PRESETS[args.preset]
+    if args.data:
+        if args.marginalized:
+            longer = WindowPreset(p.n_frames + 1, p.patches_per_frame, p.n_targets)
+            for w in windows_from_sequence(args.data, args.windows, longer):
+                yield marginalize_oldest(solve_window(w, config).window, config)
+        else:
+            yield from windows_from_sequence(args.data, args.windows, p)
+        return
+    for seed in range(args.windows):
+        if args.marginalized:
+            longer = WindowPreset(p.n_frames + 1, p.patches_per_frame, p.n_targets)
+            w = make_synthetic_window(seed, longer)
+            yield marginalize_oldest(solve_window(w, config).window, config)
+        else:
+            yield make_synthetic_window(seed, p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, help="ASL sequence folder with ground truth")
+    src.add_argument("--window", type=Path, nargs="+", help="recorded window .npz files")
+    ap.add_argument("--windows", type=int, default=20)
+    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    ap.add_argument("--mode", choices=MODES, default="learned")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    ap.add_argument("--marginalized", action="store_true")
+    ap.add_argument("--iters", type=int, default=2)
+    ap.add_argument("--damping", type=float, default=1e-4)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--json", type=Path, required=True)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        config = SolveConfig(mode=args.mode, iters=args.iters, damping=args.damping)
+        dtype = getattr(torch, args.dtype)
+        n = len(args.window) if args.window else args.windows
+        results = [compare_window(w, config, dtype, args.device)
+                   for w in tqdm(_windows(args, config), total=n, file=sys.stderr)]
+    except AvioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    summary = summarize(results)
+    summary.update(mode=args.mode, dtype=args.dtype, preset=args.preset,
+                   marginalized=bool(args.marginalized))
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=args.json.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(summary, fh, indent=2)
+    os.replace(tmp, args.json)
+    print(json.dumps({k: v for k, v in summary.items() if not k.endswith("cost")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,112 @@
+"""Window save/load round trip, bad files, and dropping the oldest keyframe."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avio.backend.marginalization import drop_oldest
+from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
+from avio.backend.window import MarginalPrior, load_window, save_window
+from avio.errors import DataError
+
+SMALL = WindowPreset(4, 5, 3)
+
+
+def _with_prior():
+    w = make_synthetic_window(3, SMALL)
+    rng = np.random.default_rng(0)
+    frames = np.array([0, 1])
+    w.prior = MarginalPrior(frames, rng.normal(size=(20, 30)), rng.normal(size=20),
+                            w.R_wb[:2].copy(), w.t_wb[:2].copy(), w.v_w[:2].copy(),
+                            w.bias_acc[:2].copy(), w.bias_gyro[:2].copy())
+    return w
+
+
+def test_round_trip_is_exact(tmp_path: Path) -> None:
+    w = _with_prior()
+    path = tmp_path / "sub" / "w.npz"
+    save_window(w, path)
+    assert [p.name for p in path.parent.iterdir()] == ["w.npz"]  # no temp file left
+    r = load_window(path)
+    for name in ("R_wb", "t_wb", "inv_depth", "edge_patch", "target_uv", "imu_acc", "imu_mask"):
+        np.testing.assert_array_equal(getattr(r, name), getattr(w, name))
+    assert r.edge_patch.dtype == np.int64 and r.imu_mask.dtype == bool
+    assert r.imu == w.imu
+    np.testing.assert_array_equal(r.prior.A, w.prior.A)
+    np.testing.assert_array_equal(r.prior.frames, w.prior.frames)
+
+
+def test_bad_files_raise_data_error(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match="does not exist"):
+        load_window(tmp_path / "missing.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip at all")
+    with pytest.raises(DataError, match="junk.npz"):
+        load_window(junk)
+    w = make_synthetic_window(1, SMALL)
+    good = tmp_path / "good.npz"
+    save_window(w, good)
+    with np.load(good) as z:
+        data = {k: z[k] for k in z.files}
+    bad = dict(data)
+    del bad["target_uv"]
+    np.savez(tmp_path / "lacks.npz", **bad)
+    with pytest.raises(DataError, match="target_uv"):
+        load_window(tmp_path / "lacks.npz")
+    bad = dict(data, weight=data["weight"][:-1])
+    np.savez(tmp_path / "shape.npz", **bad)
+    with pytest.raises(DataError, match="weight"):
+        load_window(tmp_path / "shape.npz")
+    bad = dict(data, format_version=np.array(99))
+    np.savez(tmp_path / "version.npz", **bad)
+    with pytest.raises(DataError, match="version"):
+        load_window(tmp_path / "version.npz")
+    bad = dict(data, edge_dst=data["edge_dst"] + 10)
+    np.savez(tmp_path / "index.npz", **bad)
+    with pytest.raises(DataError, match="edge_dst"):
+        load_window(tmp_path / "index.npz")
+    assert zipfile.is_zipfile(good)
+
+
+def test_drop_oldest_reindexes_consistently() -> None:
+    w = make_synthetic_window(2, SMALL)
+    d = drop_oldest(w)
+    d.validate()
+    assert d.n_frames == w.n_frames - 1
+    assert d.imu_acc.shape[0] == w.imu_acc.shape[0] - 1
+    np.testing.assert_array_equal(d.imu_acc, w.imu_acc[1:])
+    kept = np.nonzero(w.patch_frame != 0)[0]
+    np.testing.assert_array_equal(d.inv_depth, w.inv_depth[kept])
+    # every surviving edge is an original edge, re-indexed
+    orig = {(int(kept[p]), int(j) + 1, tuple(t)) for p, j, t in
+            zip(d.edge_patch, d.edge_dst, d.target_uv, strict=True)}
+    ref = {(int(p), int(j), tuple(t)) for p, j, t in
+           zip(w.edge_patch, w.edge_dst, w.target_uv, strict=True)
+           if w.patch_frame[p] != 0 and j != 0}
+    assert orig == ref
+
+
+def test_merge_out_keyframe_re_preintegrates_the_raw_samples() -> None:
+    from avio.backend.gtsam_window import make_pim
+    from avio.backend.window import merge_out_keyframe
+
+    w = make_synthetic_window(5, WindowPreset(5, 4, 3))
+    m = merge_out_keyframe(w, 2)
+    assert m.n_frames == 4 and m.imu_acc.shape[0] == 3
+    assert m.imu_mask[1].sum() == w.imu_mask[1].sum() + w.imu_mask[2].sum()
+    # The merged interval's preintegration equals integrating both raw intervals in a row.
+    ref = make_pim(w, 1)
+    for n in np.nonzero(w.imu_mask[2])[0]:
+        ref.integrateMeasurement(w.imu_acc[2, n], w.imu_gyro[2, n], float(w.imu_dt[2, n]))
+    got = make_pim(m, 1)
+    np.testing.assert_allclose(got.preintegrated(), ref.preintegrated(), atol=1e-14)
+    assert abs(got.deltaTij() - ref.deltaTij()) < 1e-12
+    assert (m.patch_frame == 2).sum() == (w.patch_frame == 3).sum()
+    assert m.n_patches == w.n_patches - (w.patch_frame == 2).sum()
+    assert not np.isin(m.edge_dst, [4]).any()
+    with pytest.raises(ValueError):
+        merge_out_keyframe(w, 0)
