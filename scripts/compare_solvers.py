@@ -4,10 +4,12 @@
         [--dtype float64|float32] [--mode learned|random_walk|visual] [--preset cpu|full]
         [--marginalized] --json OUT
 
-Without --window or --data, windows are synthetic (random scene, smooth trajectory, synthesized
-IMU, perturbed ground truth, noisy edges with outliers). With --data DIR (an ASL sequence with
-ground truth) they follow that sequence: its true keyframe states, raw IMU, calibration and IMU
-noise, with a random scene of points seen from the true cameras (EuRoC has no depth).
+With --data DIR (an ASL sequence with ground truth) windows follow that sequence: its true
+keyframe states, raw IMU, calibration and IMU noise, with a random scene of points seen from the
+true cameras (EuRoC has no depth), a perturbed start and noisy edges with outliers. Without
+--data or --window, that sequence is the built-in default one (rendered once, then reused).
+--synthetic uses free-standing synthetic windows instead (random scene, smooth trajectory,
+synthesized IMU).
 --marginalized first solves a window one keyframe longer and marginalises its oldest keyframe,
 so that the compared window carries a marginalisation prior.
 """
@@ -45,6 +47,10 @@ def _windows(args: argparse.Namespace, config: SolveConfig):
             yield load_window(path)
         return
     p = PRESETS[args.preset]
+    if not args.synthetic and args.data is None:
+        from avio.data.default_sequence import ensure_default_sequence
+
+        args.data = ensure_default_sequence()[0]
     if args.data:
         if args.marginalized:
             longer = WindowPreset(p.n_frames + 1, p.patches_per_frame, p.n_targets)
@@ -67,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, help="ASL sequence folder with ground truth")
     src.add_argument("--window", type=Path, nargs="+", help="recorded window .npz files")
+    src.add_argument("--synthetic", action="store_true",
+                     help="free-standing synthetic windows instead of a sequence")
     ap.add_argument("--windows", type=int, default=20)
     ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     ap.add_argument("--mode", choices=MODES, default="learned")

@@ -28,7 +28,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
                                    ["--mode", "random_walk"]])
 def test_script_writes_summary_with_small_differences(tmp_path: Path, extra: list[str]) -> None:
     out = tmp_path / "cmp.json"
-    p = _run("--windows", "2", "--preset", "tiny", "--json", str(out), *extra)
+    p = _run("--synthetic", "--windows", "2", "--preset", "tiny", "--json", str(out), *extra)
     assert p.returncode == 0, p.stderr
     s = json.loads(out.read_text())
     assert all(k in s for k in KEYS)
