@@ -1,0 +1,134 @@
+"""Speed benchmarks of every stage, one function each, timed the same way (median wall ms).
+
+``scripts/benchmark.py`` runs them and prints a table; nothing here is a unit test. Each
+benchmark also reports process CPU ms, because the wall time depends on what else runs.
+"""
+
+from __future__ import annotations
+
+import shutil
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
+    """Median wall and CPU milliseconds of ``fn()`` over ``repeats`` calls after a warm-up."""
+    for _ in range(warmup):
+        fn()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    return {"wall_ms_median": statistics.median(wall), "cpu_ms_median": statistics.median(cpu),
+            "repeats": repeats}
+
+
+def bench_render(seconds: float = 5.0, width: int = 752, height: int = 480) -> dict:
+    """Synthetic rendering: frames/s of ``generate_sequence`` at the given size."""
+    from avio.data.synthetic import generate_sequence
+
+    tmp = Path(tempfile.mkdtemp(prefix="avio_bench_"))
+    try:
+        s = generate_sequence(tmp / "seq", seconds=seconds, seed=11, width=width, height=height,
+                              progress=False)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"frames": s["frames"], "render_fps": s["render_fps"], "size": [width, height]}
+
+
+def bench_preintegration(repeats: int = 20) -> dict:
+    """Forward + backward preintegration of 10 intervals x 10 samples (float32)."""
+    from avio.imu.evaluation import time_preintegration
+    from avio.imu.params import ImuParams
+
+    params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
+    ms = [time_preintegration(params, repeats=1) * 1e3 for _ in range(repeats)]
+    return {"fwd_bwd_ms_median": statistics.median(ms), "intervals": 10, "samples": 10}
+
+
+def bench_bias_step(repeats: int = 20) -> dict:
+    """One online step of the bias GRU (predict, preintegrate, IMU loss, Adam) on 1 interval."""
+    from avio.imu.params import ImuParams
+    from avio.learning.bias_net import BiasNet
+    from avio.learning.imu_loss import OnlineBiasLearner
+
+    torch.manual_seed(0)
+    params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
+    learner = OnlineBiasLearner(BiasNet(), params)
+    n = 20
+    acc = torch.randn(1, n, 3) * 0.3 + torch.tensor([0.0, 0.0, 9.81])
+    gyro = torch.randn(1, n, 3) * 0.2
+    dt = torch.full((1, n), 0.005)
+    eye = torch.eye(3)[None]
+    z = torch.zeros(1, 3)
+    states = (eye, z, z, eye, z, z)
+    return timed(lambda: learner.step(acc, gyro, dt, None, z, z, states), repeats)
+
+
+def bench_solvers(preset: str, mode: str = "learned", windows: int = 5) -> dict:
+    """GTSAM step (build + linearise + 2 GN iterations) and torch step forward/backward."""
+    from avio.backend.compare import compare_window
+    from avio.backend.problem import SolveConfig
+    from avio.backend.synthetic_windows import PRESETS, make_synthetic_window
+
+    config = SolveConfig(mode=mode)
+    res = [compare_window(make_synthetic_window(seed, PRESETS[preset]), config, torch.float64)
+           for seed in range(windows)]
+    w = make_synthetic_window(0, PRESETS[preset])
+    return {
+        "preset": preset, "mode": mode, "windows": windows,
+        "keyframes": int(w.n_frames), "patches": int(w.n_patches), "edges": int(w.n_edges),
+        "gtsam_step_ms_median": float(np.median([r.gtsam_ms for r in res])),
+        "torch_forward_ms_median": float(np.median([r.torch_ms for r in res])),
+        "torch_backward_ms_median": float(np.median([r.torch_backward_ms for r in res])),
+        "max_trans_diff_m": float(max(r.trans_diff_m for r in res)),
+    }
+
+
+def bench_frontend(preset: str = "cpu", repeats: int = 5) -> dict:
+    """Learned front end: encoding one frame and one correspondence call over a full edge set."""
+    from avio.learning.frontend_net import FrontendNet
+    from avio.learning.frontend_net import preset as frontend_preset
+
+    cfg = frontend_preset(preset)
+    torch.manual_seed(0)
+    net = FrontendNet(cfg).eval()
+    h, w = cfg.input_height, cfg.input_width
+    n_frames = 10
+    images = torch.randint(0, 255, (n_frames, h, w), dtype=torch.uint8)
+    with torch.no_grad():
+        enc = timed(lambda: net.encode(images[:1]), repeats)
+        feats = net.encode(images)
+        P = cfg.patches_per_frame * n_frames
+        patch_frame = torch.arange(n_frames).repeat_interleave(cfg.patches_per_frame)
+        centers = torch.rand(P, 2) * torch.tensor([w / 4 - 8, h / 4 - 8]) + 4
+        gmap, ctx = net.patch_features(feats, patch_frame, centers)
+        E = min(cfg.max_edges, P * (n_frames - 1))
+        edge_patch = torch.randint(0, P, (E,))
+        edge_dst = (patch_frame[edge_patch] + torch.randint(1, n_frames, (E,))) % n_frames
+        coords = centers[edge_patch] + torch.randn(E, 2)
+        pred = timed(lambda: net.predict(feats, gmap, ctx, patch_frame, edge_patch, edge_dst,
+                                         coords), repeats)
+    return {"preset": preset, "input": [w, h], "edges": E,
+            "encode_frame_ms_median": enc["wall_ms_median"],
+            "predict_ms_median": pred["wall_ms_median"]}
+
+
+BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "render_752x480": lambda: bench_render(),
+    "render_376x240": lambda: bench_render(width=376, height=240),
+    "preintegration": bench_preintegration,
+    "bias_predictor_step": bench_bias_step,
+    "solvers_cpu_window": lambda: bench_solvers("cpu"),
+    "solvers_full_window": lambda: bench_solvers("full"),
+    "solvers_cpu_window_random_walk": lambda: bench_solvers("cpu", "random_walk"),
+    "frontend_cpu": lambda: bench_frontend("cpu"),
+}
