@@ -11,6 +11,14 @@ linear solver (multifrontal elimination): each iteration linearises the graph, a
 damping as isotropic zero-mean JacobianFactors sqrt(lambda) I on every variable (the same
 additive lambda the torch replica adds; DPVO damps likewise), solves, and retracts. In visual
 mode the poses of the frames held fixed are constants of the factors, not variables.
+
+Fast path (default, ``gauss_newton(schur=True)``): linearising ~1,000 Python CustomFactors and
+eliminating ~1,000 depth variables one by one costs ~50 ms per iteration on a full window, so
+the visual terms are instead assembled from one batched kernel call and their inverse depths
+eliminated in numpy (``VisualSchur``: the Schur complement that GTSAM's elimination with the
+depths ordered first computes); GTSAM linearises the IMU factors and priors and solves the
+pose/velocity/bias system with the reduced visual terms added as HessianFactors. The full
+graph of CustomFactors stays the reference (``schur=False``), built on first use.
 """
 
 from __future__ import annotations
@@ -26,20 +34,84 @@ from avio.backend.problem import SolveConfig, check_window_for, imu_params
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.factors.bias_prior import bias_prior_factor
 from avio.factors.imu import imu_factor
-from avio.factors.reprojection import ReprojectionCache, VisualProblem, reprojection_factors
+from avio.factors.reprojection import (
+    ReprojectionCache,
+    VisualProblem,
+    VisualSchur,
+    reprojection_factors,
+    reprojection_terms,
+)
 from avio.geometry.se3 import pose_from_gtsam, pose_to_gtsam
 
 
-@dataclass
 class GtsamGraph:
-    """A built window problem: graph, values, the reprojection cache and the variable dims."""
+    """A built window problem: the factor graph, its values, the reprojection cache, the dims.
 
-    graph: gtsam.NonlinearFactorGraph
-    values: gtsam.Values
-    cache: ReprojectionCache
-    dims: dict[int, int]
-    damping_graph: gtsam.GaussianFactorGraph | None = None
-    damping_value: float = -1.0
+    The non-visual factors (IMU, bias priors, marginalisation or first-keyframe priors) are
+    built at once in ``other``; the per-patch reprojection CustomFactors, their cache and the
+    full Values (with the inverse depths) only when first asked for (``graph``, ``cache``,
+    ``values``): the solver's fast path reads the visual terms from the batched kernel
+    directly (``VisualSchur``) and never calls them.
+    """
+
+    def __init__(self, window: Window, fixed: frozenset[int], with_imu: bool,
+                 other: gtsam.NonlinearFactorGraph, states: gtsam.Values,
+                 dims: dict[int, int]) -> None:
+        self.window = window
+        self.fixed = fixed
+        self.with_imu = with_imu
+        self.other = other
+        self.states = states  # keyframe states only (no inverse depths)
+        self.dims = dims
+        self.problem = visual_problem(window)
+        # Damping factors per (damping, with the depths): built once, reused every iteration.
+        self._damping: dict[tuple[float, bool], gtsam.GaussianFactorGraph] = {}
+        self._graph: gtsam.NonlinearFactorGraph | None = None
+        self._cache: ReprojectionCache | None = None
+        self._values: gtsam.Values | None = None
+        self._schur: VisualSchur | None = None
+
+    @property
+    def cache(self) -> ReprojectionCache:
+        """The per-patch reprojection cache of the CustomFactors."""
+        if self._cache is None:
+            w = self.window
+            self._cache = ReprojectionCache(self.problem, w.n_frames,
+                                            {k: (w.R_wb[k], w.t_wb[k]) for k in self.fixed})
+        return self._cache
+
+    @property
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        """The full factor graph: one reprojection CustomFactor per patch, then ``other``."""
+        if self._graph is None:
+            graph = gtsam.NonlinearFactorGraph()
+            for f in reprojection_factors(self.cache):
+                graph.add(f)
+            graph.push_back(self.other)
+            self._graph = graph
+        return self._graph
+
+    @property
+    def values(self) -> gtsam.Values:
+        """Initial values of every variable (keyframe states and inverse depths)."""
+        if self._values is None:
+            self._values = with_depths(self.states, self.window.inv_depth)
+        return self._values
+
+    @property
+    def schur(self) -> VisualSchur:
+        """The batched visual normal equations with the depths eliminated (fast path)."""
+        if self._schur is None:
+            self._schur = VisualSchur(self.problem, self.window.n_frames, self.fixed)
+        return self._schur
+
+
+def with_depths(states: gtsam.Values, inv_depth: np.ndarray) -> gtsam.Values:
+    """A copy of ``states`` with the inverse depths D(p) inserted."""
+    values = gtsam.Values(states)
+    for p, d in enumerate(np.asarray(inv_depth, dtype=np.float64).tolist()):
+        values.insert(D(p), np.array([d]))
+    return values
 
 
 def visual_problem(window: Window) -> VisualProblem:
@@ -64,7 +136,7 @@ def make_pim(window: Window, k: int, combined: bool = False):  # noqa: ANN201 - 
 
 
 def insert_states(window: Window, values: gtsam.Values, with_imu: bool,
-                  fixed: frozenset[int] = frozenset()) -> None:
+                  fixed: frozenset[int] = frozenset(), depths: bool = True) -> None:
     """Insert the window's keyframe states (poses of ``fixed`` frames excepted) and depths."""
     for k in range(window.n_frames):
         if k not in fixed:
@@ -73,8 +145,9 @@ def insert_states(window: Window, values: gtsam.Values, with_imu: bool,
             values.insert(V(k), np.asarray(window.v_w[k], dtype=np.float64))
             values.insert(B(k), gtsam.imuBias.ConstantBias(window.bias_acc[k],
                                                            window.bias_gyro[k]))
-    for p in range(window.n_patches):
-        values.insert(D(p), np.array([float(window.inv_depth[p])]))
+    if depths:
+        for p in range(window.n_patches):
+            values.insert(D(p), np.array([float(window.inv_depth[p])]))
 
 
 def prior_container(prior: MarginalPrior) -> gtsam.LinearContainerFactor:
@@ -111,16 +184,12 @@ def prior_container(prior: MarginalPrior) -> gtsam.LinearContainerFactor:
 def build_graph(window: Window, config: SolveConfig) -> GtsamGraph:
     """Factor graph and initial values of a window for the chosen mode."""
     check_window_for(window, config)
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
+    other = gtsam.NonlinearFactorGraph()
+    states = gtsam.Values()
     with_imu = config.uses_imu
     K = window.n_frames
     fixed = frozenset(range(min(config.n_fixed, K))) if config.mode == "visual" else frozenset()
-    insert_states(window, values, with_imu, fixed)
-    cache = ReprojectionCache(visual_problem(window), K,
-                              {k: (window.R_wb[k], window.t_wb[k]) for k in fixed})
-    for f in reprojection_factors(cache):
-        graph.add(f)
+    insert_states(window, states, with_imu, fixed, depths=False)
     dims: dict[int, int] = {}
     for k in range(K):
         if k not in fixed:
@@ -131,12 +200,12 @@ def build_graph(window: Window, config: SolveConfig) -> GtsamGraph:
     for p in range(window.n_patches):
         dims[D(p)] = 1
     if config.mode != "visual":
-        _add_imu_factors(window, config, graph)
+        _add_imu_factors(window, config, other)
         if window.prior is not None:
-            graph.add(prior_container(window.prior))
+            other.add(prior_container(window.prior))
         else:
-            _add_first_priors(window, config, graph)
-    return GtsamGraph(graph, values, cache, dims)
+            _add_first_priors(window, config, other)
+    return GtsamGraph(window, fixed, with_imu, other, states, dims)
 
 
 def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
@@ -177,15 +246,22 @@ def damped_linear_graph(built: GtsamGraph, values: gtsam.Values, damping: float
     """Linearise at ``values`` (cache first) and add the damping factors."""
     built.cache.update(values)
     lin = built.graph.linearize(values)
-    if built.damping_graph is None or built.damping_value != damping:
-        built.damping_graph = _damping_graph(built, damping)
-        built.damping_value = damping
-    lin.push_back(built.damping_graph)
+    lin.push_back(damping_factors(built, damping, depths=True))
     return lin
 
 
-def _damping_graph(built: GtsamGraph, damping: float) -> gtsam.GaussianFactorGraph:
-    """Zero-mean factors sqrt(damping) I on every variable.
+def damping_factors(built: GtsamGraph, damping: float, depths: bool
+                    ) -> gtsam.GaussianFactorGraph:
+    """The damping factors of ``built`` (cached per damping value and depth flag)."""
+    key = (float(damping), bool(depths))
+    if key not in built._damping:
+        built._damping[key] = _damping_graph(built, damping, depths)
+    return built._damping[key]
+
+
+def _damping_graph(built: GtsamGraph, damping: float, depths: bool = True
+                   ) -> gtsam.GaussianFactorGraph:
+    """Zero-mean factors sqrt(damping) I on every variable (but the depths if not ``depths``).
 
     Linear factors in the tangent space at the current estimate, hence the same at every
     iteration: built once per graph.
@@ -194,19 +270,71 @@ def _damping_graph(built: GtsamGraph, damping: float) -> gtsam.GaussianFactorGra
     if damping > 0:
         s = float(np.sqrt(damping))
         for key, dim in built.dims.items():
+            if dim == 1 and not depths:
+                continue  # the (1-dim) inverse depths are damped inside the Schur complement
             graph.push_back(gtsam.JacobianFactor(key, s * np.eye(dim), np.zeros(dim),
                                                  gtsam.noiseModel.Unit.Create(dim)))
     return graph
 
 
-def gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.Values:
-    """``iters`` damped GN steps on GTSAM's linear solver; returns the final Values."""
-    values = built.values
+def gauss_newton(built: GtsamGraph, iters: int, damping: float, schur: bool = True
+                 ) -> gtsam.Values:
+    """``iters`` damped GN steps on GTSAM's linear solver; returns the final Values.
+
+    ``schur`` (default): the visual terms come from one batched kernel call per iteration,
+    their depths are eliminated in numpy (exactly what GTSAM's elimination with the depths
+    ordered first computes) and GTSAM solves the remaining pose/velocity/bias system, with
+    the IMU factors and priors linearised by GTSAM itself. ``schur=False`` is the reference:
+    linearise the whole graph (per-patch CustomFactors) and let GTSAM eliminate everything.
+    Both give the same step up to rounding (``tests/test_backend_speed_invariants.py``).
+    """
+    if not schur:
+        values = built.values
+        for _ in range(iters):
+            lin = damped_linear_graph(built, values, damping)
+            delta = lin.optimize()
+            values = values.retract(delta)
+        return values
+    return _schur_gauss_newton(built, iters, damping)
+
+
+def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.Values:
+    """The fast path of ``gauss_newton``: depths eliminated first, GTSAM on the rest."""
+    w = built.window
+    schur = built.schur
+    free = schur.free
+    states = built.states
+    d = np.asarray(w.inv_depth, dtype=np.float64).copy()
+    damp = damping_factors(built, damping, depths=False)
+    R = np.array(w.R_wb, dtype=np.float64)
+    t = np.array(w.t_wb, dtype=np.float64)
     for _ in range(iters):
-        lin = damped_linear_graph(built, values, damping)
+        for k in free:
+            pose = states.atPose3(X(k))
+            R[k] = pose.rotation().matrix()
+            t[k] = pose.translation()
+        red = schur.reduce(R, t, d, damping)
+        lin = built.other.linearize(states)
+        lin.push_back(damp)
+        _push_hessian(lin, [X(k) for k in free], red.S, red.y)
         delta = lin.optimize()
-        values = values.retract(delta)
-    return values
+        dx = np.concatenate([delta.at(X(k)) for k in free]) if free else np.zeros(0)
+        d = d + red.depth_step(dx)
+        states = states.retract(delta)
+    return with_depths(states, d)
+
+
+def _push_hessian(lin: gtsam.GaussianFactorGraph, keys: list[int], S: np.ndarray,
+                  y: np.ndarray) -> None:
+    """Add the quadratic 0.5 x^T S x - y^T x over 6-dim ``keys`` as unary + pairwise factors."""
+    n = len(keys)
+    for i in range(n):
+        si = slice(6 * i, 6 * i + 6)
+        lin.push_back(gtsam.HessianFactor(keys[i], S[si, si], y[si], 0.0))
+        for j in range(i + 1, n):
+            sj = slice(6 * j, 6 * j + 6)
+            lin.push_back(gtsam.HessianFactor(keys[i], keys[j], np.zeros((6, 6)), S[si, sj],
+                                              np.zeros(6), np.zeros((6, 6)), np.zeros(6), 0.0))
 
 
 def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> Window:
@@ -229,10 +357,27 @@ def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> 
     return window.with_states(R, t, v, ba, bg, d)
 
 
-def graph_cost(built: GtsamGraph, values: gtsam.Values) -> float:
-    """Total factor-graph error 0.5 sum |whitened error|^2 at ``values`` (no damping)."""
-    built.cache.update(values)
-    return float(built.graph.error(values))
+def graph_cost(built: GtsamGraph, values: gtsam.Values, reference: bool = False) -> float:
+    """Total factor-graph error 0.5 sum |whitened error|^2 at ``values`` (no damping).
+
+    The reprojection part is 0.5 sum w r^2 from one batched kernel call (what the CustomFactors
+    return); ``reference`` evaluates the full graph of CustomFactors instead.
+    """
+    if reference:
+        built.cache.update(values)
+        return float(built.graph.error(values))
+    w = built.window
+    R = np.array(w.R_wb, dtype=np.float64)
+    t = np.array(w.t_wb, dtype=np.float64)
+    for k in range(w.n_frames):
+        if k not in built.fixed:
+            pose = values.atPose3(X(k))
+            R[k], t[k] = pose.rotation().matrix(), pose.translation()
+    d = np.fromiter((values.atVector(D(p))[0] for p in range(w.n_patches)), float,
+                    w.n_patches)
+    res, _, _, _, valid = reprojection_terms(built.problem, R, t, d)
+    visual = 0.5 * float((built.problem.weight * valid[:, None] * res * res).sum())
+    return visual + float(built.other.error(values))
 
 
 @dataclass
@@ -245,12 +390,15 @@ class GtsamStepResult:
     values: gtsam.Values
 
 
-def solve_window(window: Window, config: SolveConfig, with_cost: bool = True
-                 ) -> GtsamStepResult:
-    """One tracking step: build the graph, run ``config.iters`` GN iterations, read states."""
+def solve_window(window: Window, config: SolveConfig, with_cost: bool = True,
+                 schur: bool = True) -> GtsamStepResult:
+    """One tracking step: build the graph, run ``config.iters`` GN iterations, read states.
+
+    ``schur`` picks ``gauss_newton``'s fast path (default) or the all-GTSAM reference.
+    """
     t0 = time.perf_counter()
     built = build_graph(window, config)
-    values = gauss_newton(built, config.iters, config.damping)
+    values = gauss_newton(built, config.iters, config.damping, schur)
     ms = (time.perf_counter() - t0) * 1e3
     out = window_from_values(window, values, config.uses_imu)
     cost = graph_cost(built, values) if with_cost else float("nan")

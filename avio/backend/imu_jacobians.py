@@ -88,14 +88,27 @@ def _imu_error_and_jacobian(R_i, p_i, v_i, R_j, p_j, v_j, ba_i, bg_i, pre: Prein
     return torch.cat([e_R, e_p, e_v], -1), J
 
 
+def imu_information(pre: Preintegration, combined_cov: torch.Tensor | None) -> torch.Tensor:
+    """Information matrices (B, 9, 9) or (B, 15, 15) of the IMU terms (symmetrised inverse).
+
+    They depend on the preintegration only, not on the states: compute once per window solve.
+    """
+    cov = residual_covariance(pre) if combined_cov is None else combined_cov
+    info = torch.linalg.inv(cov)
+    return 0.5 * (info + info.transpose(-1, -2))
+
+
 def imu_terms(R: torch.Tensor, t: torch.Tensor, v: torch.Tensor, ba: torch.Tensor,
-              bg: torch.Tensor, pre: Preintegration, gravity, combined_cov: torch.Tensor | None
-              ) -> PairTerm:
+              bg: torch.Tensor, pre: Preintegration, gravity, combined_cov: torch.Tensor | None,
+              info: torch.Tensor | None = None) -> PairTerm:
     """ImuFactor (``combined_cov`` None) or CombinedImuFactor terms of consecutive keyframes.
 
     ``combined_cov`` (B, 15, 15) is the CombinedImuFactor's noise covariance; its error appends
-    b_i - b_j to the 9 ImuFactor rows (the sign the gtsam 4.3 wheel evaluates).
+    b_i - b_j to the 9 ImuFactor rows (the sign the gtsam 4.3 wheel evaluates). ``info``:
+    ``imu_information(pre, combined_cov)`` when already computed.
     """
+    if info is None:
+        info = imu_information(pre, combined_cov)
     K = R.shape[0]
     i = torch.arange(K - 1, device=R.device)
     j = i + 1
@@ -107,16 +120,13 @@ def imu_terms(R: torch.Tensor, t: torch.Tensor, v: torch.Tensor, ba: torch.Tenso
     J_i = torch.cat([J[:, :, 0:9], J[:, :, 18:24]], -1)  # [xi_i, v_i, b_i]
     J_j = torch.cat([J[:, :, 9:18], z6], -1)  # [xi_j, v_j]
     if combined_cov is None:
-        info = torch.linalg.inv(residual_covariance(pre))
-        return PairTerm(i, j, e9, J_i, J_j, 0.5 * (info + info.transpose(-1, -2)))
+        return PairTerm(i, j, e9, J_i, J_j, info)
     eye6 = torch.eye(6, dtype=dtype, device=dev).expand(Bn, 6, 6)
     z69 = torch.zeros(Bn, 6, 9, dtype=dtype, device=dev)
     J_i = torch.cat([J_i, torch.cat([z69, eye6], -1)], -2)
     J_j = torch.cat([J_j, torch.cat([z69, -eye6], -1)], -2)
     db = torch.cat([ba[i] - ba[j], bg[i] - bg[j]], -1)
-    info = torch.linalg.inv(combined_cov)
-    return PairTerm(i, j, torch.cat([e9, db], -1), J_i, J_j,
-                    0.5 * (info + info.transpose(-1, -2)))
+    return PairTerm(i, j, torch.cat([e9, db], -1), J_i, J_j, info)
 
 
 def bias_prior_terms(ba: torch.Tensor, bg: torch.Tensor, ba_hat: torch.Tensor,

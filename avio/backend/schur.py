@@ -33,14 +33,25 @@ def schur_solve(ne: NormalEquations, free: torch.Tensor, damping: float
     dx = torch.zeros_like(ne.g_x)
     if n_free == 0:
         return dx, torch.where(Hdd > 0, gd / Hdd_safe, torch.zeros_like(gd))
-    Hxx = ne.H_xx[idx][:, idx]
-    Hxd = ne.H_xd[idx]
-    gx = ne.g_x[idx]
-    eye = torch.eye(n_free, dtype=Hxx.dtype, device=Hxx.device)
-    Q = Hxd / Hdd_safe
-    S = Hxx + damping * eye - Q @ Hxd.T
+    rows = ne.xd_rows
+    if rows is not None and n_free == ne.g_x.shape[0]:
+        # Every state free and H_xd stored on its nonzero rows only: reduce those rows.
+        Hxx, gx, Hxd = ne.H_xx, ne.g_x, ne.H_xd
+        eye = torch.eye(n_free, dtype=Hxx.dtype, device=Hxx.device)
+        Q = Hxd / Hdd_safe
+        S = (Hxx + damping * eye).index_put((rows[:, None], rows[None, :]), -(Q @ Hxd.T),
+                                            accumulate=True)
+        y = gx.index_put((rows,), -(Q @ gd), accumulate=True)
+    else:
+        rows = None
+        Hxx = ne.H_xx[idx][:, idx]
+        Hxd = ne.dense_H_xd()[idx]
+        gx = ne.g_x[idx]
+        eye = torch.eye(n_free, dtype=Hxx.dtype, device=Hxx.device)
+        Q = Hxd / Hdd_safe
+        S = Hxx + damping * eye - Q @ Hxd.T
+        y = gx - Q @ gd
     S = 0.5 * (S + S.T)
-    y = gx - Q @ gd
     L, info = torch.linalg.cholesky_ex(S)
     if int(info) != 0:
         warnings.warn("reduced GN system not positive definite in "
@@ -52,5 +63,6 @@ def schur_solve(ne: NormalEquations, free: torch.Tensor, damping: float
             raise FloatingPointError("reduced GN system is not positive definite")
     dx_free = torch.cholesky_solve(y[:, None], L)[:, 0]
     dx = dx.index_put((idx,), dx_free)
-    dd = torch.where(Hdd > 0, (gd - Hxd.T @ dx_free) / Hdd_safe, torch.zeros_like(gd))
+    dx_rows = dx_free if rows is None else dx_free[rows]
+    dd = torch.where(Hdd > 0, (gd - Hxd.T @ dx_rows) / Hdd_safe, torch.zeros_like(gd))
     return dx, dd

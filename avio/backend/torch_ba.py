@@ -20,6 +20,7 @@ import torch
 
 from avio.backend.imu_jacobians import (
     bias_prior_terms,
+    imu_information,
     imu_terms,
     pose_prior_term,
     vector_prior_term,
@@ -29,8 +30,11 @@ from avio.backend.schur import schur_solve
 from avio.backend.visual_terms import (
     MARGIN_PX,
     MIN_DEPTH,
+    EdgeIndex,
     NormalEquations,
+    edge_index,
     linearize_edges,
+    visual_blocks,
     visual_normal_equations,
 )
 from avio.backend.window import ImuConfig, MarginalPrior, Window
@@ -90,13 +94,14 @@ def visual_gauss_newton(
                          target_uv, weight)
     F, P = R_wb.shape[0], inv_depth.shape[0]
     free = torch.arange(F * 6, device=R_wb.device) >= n_fixed * 6
+    index = edge_index(patch_frame, edge_patch, edge_dst, F, P) if iters else None
     for _ in range(iters):
         lin = linearize_edges(R_wb, t_wb, inv_depth, patch_uv, patch_frame, edge_patch,
                               edge_dst, target_uv, intrinsics, T_bc, image_size,
                               min_depth, margin)
         sd = solve_dtype or lin.residual.dtype
         ne = visual_normal_equations(lin.to(sd), weight.to(sd), patch_frame, edge_patch,
-                                     edge_dst, F, P)
+                                     edge_dst, F, P, index=index)
         dx, dd = schur_solve(ne, free, damping)
         R_wb, t_wb = se3.retract(R_wb, t_wb, dx.view(F, 6).to(R_wb.dtype))
         inv_depth = inv_depth + dd.to(inv_depth.dtype)
@@ -280,8 +285,13 @@ def window_gauss_newton(tw: TorchWindow, config: SolveConfig,
     R0, t0, v0, ba0, bg0 = R[0].detach(), t[0].detach(), v[0].detach(), ba[0], bg[0]
     ba0, bg0 = ba0.detach(), bg0.detach()
     free = torch.ones(K * 15, dtype=torch.bool, device=R.device)
+    index = edge_index(tw.patch_frame, tw.edge_patch, tw.edge_dst, K, d.shape[0])
+    info = None
+    if K > 1:
+        info = imu_information(pre, tw.combined_cov if config.mode == "random_walk" else None)
     for _ in range(config.iters):
-        ne = _vi_system(tw, config, pre, params, R, t, v, ba, bg, d, (R0, t0, v0, ba0, bg0))
+        ne = _vi_system(tw, config, pre, params, R, t, v, ba, bg, d, (R0, t0, v0, ba0, bg0),
+                        index, info)
         dx, dd = schur_solve(ne.to(torch.float64), free, config.damping)  # float64 solve
         dx, dd = dx.to(R.dtype).view(K, 15), dd.to(d.dtype)
         R, t = se3.retract(R, t, dx[:, 0:6])
@@ -309,20 +319,24 @@ def window_cost(tw: TorchWindow, config: SolveConfig, sol: TorchSolution) -> tor
     return ne.cost
 
 
-def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, bg, d, first
+def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, bg, d, first,
+               index: EdgeIndex | None = None, imu_info: torch.Tensor | None = None
                ) -> NormalEquations:
     """Normal equations of the full window at one linearisation point (15 dims / keyframe)."""
     K, P = R.shape[0], d.shape[0]
+    if index is None:
+        index = edge_index(tw.patch_frame, tw.edge_patch, tw.edge_dst, K, P)
     lin = linearize_edges(R, t, d, tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
                           tw.target_uv, tw.intrinsics, tw.T_bc, tw.image_size)
-    ne = visual_normal_equations(lin, tw.weight, tw.patch_frame, tw.edge_patch, tw.edge_dst,
-                                 K, P, block=15)
-    Hb = ne.H_xx.view(K, 15, K, 15).permute(0, 2, 1, 3).reshape(K * K, 15, 15)
-    gb = ne.g_x.view(K, 15)
-    cost = ne.cost
+    vb = visual_blocks(lin, tw.weight, tw.edge_patch, index)
+    # Embed the 6-dim pose blocks into the 15-dim keyframe states (pose first).
+    Hb = torch.nn.functional.pad(0.5 * (vb.Hb + vb.Hb.view(K, K, 6, 6).transpose(0, 1)
+                                        .transpose(-1, -2).reshape(K * K, 6, 6)), (0, 9, 0, 9))
+    gb = torch.nn.functional.pad(vb.gb, (0, 9))
+    cost = vb.cost
     if K > 1:
         cov = tw.combined_cov if config.mode == "random_walk" else None
-        term = imu_terms(R, t, v, ba, bg, pre, params.gravity, cov)
+        term = imu_terms(R, t, v, ba, bg, pre, params.gravity, cov, imu_info)
         Hb, gb = _scatter_pair(Hb, gb, K, term)
         cost = cost + _term_cost(term)
     unary = []
@@ -350,4 +364,7 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, b
         H_xx = H_xx.index_put((cols[:, None], cols[None, :]), A.T @ A, accumulate=True)
         g_x = g_x.index_put((cols,), -(A.T @ e), accumulate=True)
         cost = cost + 0.5 * (e * e).sum()
-    return NormalEquations(H_xx, ne.H_xd, ne.H_dd, g_x, ne.g_d, cost)
+    rows = (torch.arange(K, device=R.device)[:, None] * 15
+            + torch.arange(6, device=R.device)).reshape(-1)
+    H_xd = vb.H_xd.permute(0, 2, 1).reshape(K * 6, P)  # the pose rows only
+    return NormalEquations(H_xx, H_xd, vb.H_dd, g_x, vb.g_d, cost, xd_rows=rows)

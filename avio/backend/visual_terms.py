@@ -73,10 +73,16 @@ def linearize_edges(
     ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)
     X_ci = ray / d[:, None]
     p_bi = X_ci @ R_bc.T + t_bc
-    Ri, ti, Rj, tj = R_wb[src], t_wb[src], R_wb[dst], t_wb[dst]
-    X_w = (Ri @ p_bi[..., None])[..., 0] + ti
-    RjT = Rj.transpose(-1, -2)
-    q = (RjT @ (X_w - tj)[..., None])[..., 0]
+    # Per frame pair (j, i): G = R_j^T R_i and u = R_j^T (t_i - t_j), so that the point in
+    # target body coordinates is q = R_j^T (R_i p_bi + t_i - t_j) = G p_bi + u (F^2 small
+    # products instead of three per edge).
+    F = R_wb.shape[0]
+    RT = R_wb.transpose(-1, -2)
+    G_all = RT[:, None] @ R_wb[None, :]  # (F, F, 3, 3), [j, i] = R_j^T R_i
+    u_all = (RT[:, None] @ (t_wb[None, :, :] - t_wb[:, None, :])[..., None])[..., 0]
+    pair = dst * F + src
+    G = G_all.reshape(F * F, 3, 3)[pair]
+    q = (G @ p_bi[..., None])[..., 0] + u_all.reshape(F * F, 3)[pair]
     X_cj = (q - t_bc) @ R_bc  # R_bc^T (q - t_bc) row-wise
     z = X_cj[:, 2]
     in_front = z > min_depth
@@ -90,7 +96,7 @@ def linearize_edges(
         torch.stack([zero, fy * iz, -fy * yn * iz], -1),
     ], -2)  # (E, 2, 3)
     A = J_proj @ R_bc.T  # d pred / d q  (E, 2, 3)
-    BRi = A @ (RjT @ Ri)  # d pred / d p_bi
+    BRi = A @ G  # d pred / d p_bi
     # Rows of M hat(x) are cross(M_row, x).
     cross = lambda M, x: torch.linalg.cross(M, x[:, None, :].expand_as(M), dim=-1)  # noqa: E731
     J_depth = (BRi @ (R_bc @ (-X_ci / d[:, None])[..., None]))
@@ -117,66 +123,133 @@ class NormalEquations:
     g_x: torch.Tensor
     g_d: torch.Tensor
     cost: torch.Tensor  # 0.5 * sum w r^2 over valid edges
+    # When set, H_xd holds only these state rows (m, P), the others being zero: the pose rows
+    # of the 15-dim keyframe states, which keeps the Schur complement 6/15 the size.
+    xd_rows: torch.Tensor | None = None
 
     def to(self, dtype: torch.dtype) -> NormalEquations:
         """The same system cast to ``dtype`` (e.g. float64 for the solve of a float32 window)."""
         return NormalEquations(*(x.to(dtype) for x in (self.H_xx, self.H_xd, self.H_dd,
-                                                        self.g_x, self.g_d, self.cost)))
+                                                        self.g_x, self.g_d, self.cost)),
+                               xd_rows=self.xd_rows)
+
+    def dense_H_xd(self) -> torch.Tensor:
+        """H_xd over every state row (n, P)."""
+        if self.xd_rows is None:
+            return self.H_xd
+        full = torch.zeros(self.g_x.shape[0], self.H_xd.shape[1], dtype=self.H_xd.dtype,
+                           device=self.H_xd.device)
+        return full.index_put((self.xd_rows,), self.H_xd)
 
 
-def visual_normal_equations(
-    lin: EdgeLinearization, weight: torch.Tensor, patch_frame: torch.Tensor,
-    edge_patch: torch.Tensor, edge_dst: torch.Tensor, n_frames: int, n_patches: int,
-    block: int = 6,
-) -> NormalEquations:
-    """Scatter the weighted edge terms into the normal equations (pose = first 6 of each block)."""
-    F, P = n_frames, n_patches
-    w = weight * lin.valid[:, None].to(weight.dtype)  # (E, 2)
+@dataclass
+class EdgeIndex:
+    """The static index structure of the edges' normal equations, built once per window.
+
+    Edges grouped by (source, target) frame pair and padded to the largest group: ``inverse``
+    and ``rank`` place edge e at row ``rank[e]`` of group ``inverse[e]``; ``pi``/``pj`` are the
+    pairs' frames, ``src``/``dst`` every edge's frames.
+    """
+
+    src: torch.Tensor
+    dst: torch.Tensor
+    inverse: torch.Tensor
+    rank: torch.Tensor
+    pi: torch.Tensor
+    pj: torch.Tensor
+    n_pairs: int
+    max_group: int
+    n_frames: int
+    n_patches: int
+
+
+def edge_index(patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+               n_frames: int, n_patches: int) -> EdgeIndex:
+    """Group the edges by frame pair (see ``EdgeIndex``); depends on the graph only."""
+    F = n_frames
     src = patch_frame[edge_patch]
     dst = edge_dst
-    r = lin.residual
-    dtype, device = r.dtype, r.device
-    Jp, Jd = lin.J[..., :12], lin.J[..., 12]  # poses [src, dst] (E, 2, 12), depth (E, 2)
-    # Pose blocks: edges grouped by (src, dst) pair, padded, one batched GEMM per pair (its
-    # backward is a GEMM too; per-edge outer products are 4-6x slower to differentiate).
     pair = src * F + dst
     order = torch.argsort(pair, stable=True)
     uniq, inverse, counts = torch.unique(pair, return_inverse=True, return_counts=True)
     U, M = uniq.numel(), int(counts.max()) if counts.numel() else 0
     starts = torch.cumsum(counts, 0) - counts
     rank = torch.empty_like(order)
-    rank[order] = torch.arange(order.numel(), device=device) - starts[inverse[order]]
-    pad = torch.zeros(U, M, 2, 12, dtype=dtype, device=device).index_put((inverse, rank), Jp)
-    wpad = torch.zeros(U, M, 2, dtype=dtype, device=device).index_put((inverse, rank), w)
+    rank[order] = torch.arange(order.numel(), device=order.device) - starts[inverse[order]]
+    return EdgeIndex(src, dst, inverse, rank, uniq // F, uniq % F, U, M, F, n_patches)
+
+
+@dataclass
+class VisualBlocks:
+    """Visual normal equations in per-frame blocks: H (F*F, 6, 6) with block (i, j) at
+    i * F + j, g (F, 6), H_xd (F, P, 6), H_dd (P,), g_d (P,) and the cost."""
+
+    Hb: torch.Tensor
+    gb: torch.Tensor
+    H_xd: torch.Tensor
+    H_dd: torch.Tensor
+    g_d: torch.Tensor
+    cost: torch.Tensor
+
+
+def visual_blocks(lin: EdgeLinearization, weight: torch.Tensor, edge_patch: torch.Tensor,
+                  index: EdgeIndex) -> VisualBlocks:
+    """Scatter the weighted edge terms into per-frame blocks (see ``VisualBlocks``)."""
+    F, P = index.n_frames, index.n_patches
+    w = weight * lin.valid[:, None].to(weight.dtype)  # (E, 2)
+    src, dst = index.src, index.dst
+    r = lin.residual
+    dtype, device = r.dtype, r.device
+    Jp, Jd = lin.J[..., :12], lin.J[..., 12]  # poses [src, dst] (E, 2, 12), depth (E, 2)
+    # Pose blocks: edges grouped by (src, dst) pair, padded, one batched GEMM per pair (its
+    # backward is a GEMM too; per-edge outer products are 4-6x slower to differentiate).
+    U, M = index.n_pairs, index.max_group
+    pos = (index.inverse, index.rank)
+    pad = torch.zeros(U, M, 2, 12, dtype=dtype, device=device).index_put(pos, Jp)
+    wpad = torch.zeros(U, M, 2, dtype=dtype, device=device).index_put(pos, w)
     A = pad.reshape(U, 2 * M, 12)
     H_pair = (A * wpad.reshape(U, 2 * M, 1)).transpose(1, 2) @ A  # (U, 12, 12)
-    pi, pj = uniq // F, uniq % F
+    pi, pj = index.pi, index.pj
     Hb = torch.zeros(F * F, 6, 6, dtype=dtype, device=device)
     Hb = Hb.index_add(0, pi * F + pi, H_pair[:, :6, :6]).index_add(0, pj * F + pj,
                                                                    H_pair[:, 6:, 6:])
     Hb = Hb.index_add(0, pi * F + pj, H_pair[:, :6, 6:]).index_add(0, pj * F + pi,
                                                                    H_pair[:, 6:, :6])
-    n = F * 6
-    H_xx = Hb.view(F, F, 6, 6).permute(0, 2, 1, 3).reshape(n, n)
     wr, wJd = w * r, w * Jd
     gl = Jp[:, 0] * wr[:, :1] + Jp[:, 1] * wr[:, 1:]  # (E, 12)
-    g_x = torch.zeros(F, 6, dtype=dtype, device=device).index_add(
-        0, torch.cat([src, dst]), torch.cat([gl[:, :6], gl[:, 6:]])).reshape(n)
+    gb = torch.zeros(F, 6, dtype=dtype, device=device).index_add(
+        0, torch.cat([src, dst]), torch.cat([gl[:, :6], gl[:, 6:]]))
     hd = Jp[:, 0] * wJd[:, :1] + Jp[:, 1] * wJd[:, 1:]  # (E, 12)
     H_xd = torch.zeros(F * P, 6, dtype=dtype, device=device).index_add(
         0, torch.cat([src * P + edge_patch, dst * P + edge_patch]),
-        torch.cat([hd[:, :6], hd[:, 6:]]))
-    H_xd = H_xd.view(F, P, 6).permute(0, 2, 1).reshape(n, P)
+        torch.cat([hd[:, :6], hd[:, 6:]])).view(F, P, 6)
     Hdd = torch.zeros(P, dtype=dtype, device=device).index_add(0, edge_patch, (wJd * Jd).sum(1))
     gd = torch.zeros(P, dtype=dtype, device=device).index_add(0, edge_patch, (wJd * r).sum(1))
     cost = 0.5 * (w * r * r).sum()
-    H_xx = 0.5 * (H_xx + H_xx.T)
+    return VisualBlocks(Hb, gb, H_xd, Hdd, gd, cost)
+
+
+def visual_normal_equations(
+    lin: EdgeLinearization, weight: torch.Tensor, patch_frame: torch.Tensor,
+    edge_patch: torch.Tensor, edge_dst: torch.Tensor, n_frames: int, n_patches: int,
+    block: int = 6, index: EdgeIndex | None = None,
+) -> NormalEquations:
+    """Scatter the weighted edge terms into the normal equations (pose = first 6 of each block).
+
+    ``index`` (``edge_index``) can be passed when the same graph is linearised repeatedly.
+    """
+    F, P = n_frames, n_patches
+    if index is None:
+        index = edge_index(patch_frame, edge_patch, edge_dst, F, P)
+    vb = visual_blocks(lin, weight, edge_patch, index)
+    Hb, gb, H_xd = vb.Hb, vb.gb, vb.H_xd
     if block != 6:  # embed the pose rows/columns into the per-keyframe state blocks
-        idx = (torch.arange(F, device=device)[:, None] * block
-               + torch.arange(6, device=device)).reshape(-1)
-        m = F * block
-        H_xx = torch.zeros(m, m, dtype=dtype, device=device).index_put(
-            (idx[:, None], idx[None, :]), H_xx)
-        g_x = torch.zeros(m, dtype=dtype, device=device).index_put((idx,), g_x)
-        H_xd = torch.zeros(m, P, dtype=dtype, device=device).index_put((idx,), H_xd)
-    return NormalEquations(H_xx, H_xd, Hdd, g_x, gd, cost)
+        e = block - 6
+        Hb = torch.nn.functional.pad(Hb, (0, e, 0, e))
+        gb = torch.nn.functional.pad(gb, (0, e))
+        H_xd = torch.nn.functional.pad(H_xd, (0, e))
+    n = F * block
+    H_xx = Hb.view(F, F, block, block).permute(0, 2, 1, 3).reshape(n, n)
+    H_xx = 0.5 * (H_xx + H_xx.T)
+    H_xd = H_xd.permute(0, 2, 1).reshape(n, P)
+    return NormalEquations(H_xx, H_xd, vb.H_dd, gb.reshape(n), vb.g_d, vb.cost)

@@ -31,6 +31,7 @@ from avio.imu.params import ImuParams
 
 SCHEMES = ("tangent", "product")
 _SMALL_D = 1e-2  # below this angle the derivative coefficients of Jr use Taylor series
+_SMALL_JR = 1e-4  # so3's Taylor threshold of Jr^-1 (the same numbers as so3.right_jacobian_inv)
 
 
 @dataclass
@@ -127,6 +128,63 @@ def _blocks(rows: list[list[torch.Tensor]]) -> torch.Tensor:
     return torch.cat([torch.cat(r, -1) for r in rows], -2)
 
 
+def _jr_inv_apply(theta: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Jr(theta)^-1 w = w + theta x w / 2 + c(theta) theta x (theta x w), batched (B, 3).
+
+    The same coefficient (Taylor series below 1e-4 rad) as ``so3.right_jacobian_inv``, as a
+    matrix-free product: the one recursive operation of the tangent scheme stays cheap.
+    """
+    th2 = (theta * theta).sum(-1)
+    small = th2 < _SMALL_JR * _SMALL_JR
+    safe2 = torch.where(small, torch.ones_like(th2), th2)
+    th = torch.sqrt(safe2)
+    c = torch.where(small, 1.0 / 12 + th2 / 720 + th2 * th2 / 30240,
+                    1 / safe2 - (1 + torch.cos(th)) / (2 * th * torch.sin(th)))
+    cr = torch.linalg.cross(theta, w)
+    return w + 0.5 * cr + c[..., None] * torch.linalg.cross(theta, cr)
+
+
+def _suffix_products(A: torch.Tensor) -> torch.Tensor:
+    """Phi[:, k] = A[:, N-1] @ ... @ A[:, k+1] (identity for k = N-1), for A (B, N, n, n).
+
+    A log-depth (Hillis-Steele) scan: ceil(log2 N) batched matmuls instead of N sequential ones.
+    """
+    B, N, n = A.shape[0], A.shape[1], A.shape[-1]
+    eye = torch.eye(n, dtype=A.dtype, device=A.device).expand(B, 1, n, n)
+    P = torch.cat([A[:, 1:], eye], 1)  # P[:, k] = A[:, k+1] (product over an empty range at N-1)
+    s = 1
+    while s < N - 1:
+        # P[:, k] covers A[k+1 .. k+s]; extend it with the next s factors P[:, k+s].
+        P = torch.cat([P[:, s:] @ P[:, :-s], P[:, -s:]], 1)
+        s *= 2
+    return P
+
+
+def _prefix_products(M: torch.Tensor) -> torch.Tensor:
+    """C[:, k] = M[:, 0] @ ... @ M[:, k] for M (B, N, n, n), by the same log-depth scan."""
+    N = M.shape[1]
+    C = M
+    s = 1
+    while s < N:
+        C = torch.cat([C[:, :s], C[:, :-s] @ C[:, s:]], 1)
+        s *= 2
+    return C
+
+
+def _tangent_rotation(theta0: torch.Tensor, w: torch.Tensor, h: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The recursion theta += Jr(theta)^-1 w h: (theta before each step (B,N,3), the rotated
+    rates Jr^-1 w (B,N,3), the final theta (B,3)). Only this part is sequential."""
+    theta = theta0
+    thetas, rates = [], []
+    for k in range(w.shape[1]):
+        w_t = _jr_inv_apply(theta, w[:, k])
+        thetas.append(theta)
+        rates.append(w_t)
+        theta = theta + w_t * h[:, k, None]
+    return torch.stack(thetas, 1), torch.stack(rates, 1), theta
+
+
 def preintegrate(
     acc: torch.Tensor,
     gyro: torch.Tensor,
@@ -144,6 +202,12 @@ def preintegrate(
     Differentiable with respect to the measurements, the step lengths and the biases (B, 3).
     ``combined`` also propagates the 15x15 covariance with the bias random walk (``cov_combined``,
     as GTSAM's CombinedImuFactor preintegration).
+
+    Vectorised over the samples: only the tangent scheme's rotation recursion is a loop; every
+    per-step matrix (transition A_k, noise Q_k, bias input G_k) is built for all steps at once,
+    and the linear recursions cov <- A cov A^T + Q, H <- A H - G are summed in closed form,
+    cov = sum_k Phi_k Q_k Phi_k^T with Phi_k = A_{N-1} ... A_{k+1} from a log-depth scan.
+    A padded step is the identity (A = I, Q = 0, G = 0).
     """
     if scheme not in SCHEMES:
         raise ValueError(f"unknown preintegration scheme {scheme!r}, expected one of {SCHEMES}")
@@ -158,111 +222,91 @@ def preintegrate(
                          f"{tuple(bias_gyro.shape)}")
     if mask is not None and mask.shape != (B, N):
         raise ValueError(f"mask must be (B, N) = {(B, N)}, got {tuple(mask.shape)}")
-    valid_all = torch.ones(B, N, dtype=torch.bool, device=acc.device) if mask is None else mask
-    if bool((dt.detach()[valid_all] <= 0).any()):
+    valid = torch.ones(B, N, dtype=torch.bool, device=acc.device) if mask is None else mask
+    if bool((dt.detach()[valid] <= 0).any()):
         raise ValueError("every integrated step needs dt > 0")
 
     dtype, dev = acc.dtype, acc.device
-    eye3 = torch.eye(3, dtype=dtype, device=dev).expand(B, 3, 3)
-    z3 = torch.zeros(B, 3, 3, dtype=dtype, device=dev)
     Qa = params.acc_noise_density**2
     Qg = params.gyro_noise_density**2
     Qi = params.integration_sigma**2
+    # Padded steps get h = 0 (an identity step) and a safe 1 where h divides.
+    h = dt if mask is None else torch.where(valid, dt, torch.zeros_like(dt))
+    hs = dt if mask is None else torch.where(valid, dt, torch.ones_like(dt))
+    a = acc - bias_acc[:, None]
+    w = gyro - bias_gyro[:, None]
+    hc, h22 = h[..., None, None], (0.5 * h * h)[..., None, None]
+    eye3 = torch.eye(3, dtype=dtype, device=dev).expand(B, N, 3, 3)
+    z3 = torch.zeros(B, N, 3, 3, dtype=dtype, device=dev)
+    flat = lambda x: x.reshape(B * N, *x.shape[2:])  # noqa: E731
+    unflat = lambda x: x.reshape(B, N, *x.shape[1:])  # noqa: E731
 
-    theta = torch.zeros(B, 3, dtype=dtype, device=dev)
-    R = eye3.clone()  # product scheme's running rotation
-    p = torch.zeros(B, 3, dtype=dtype, device=dev)
-    v = torch.zeros(B, 3, dtype=dtype, device=dev)
-    T = torch.zeros(B, dtype=dtype, device=dev)
-    cov = torch.zeros(B, 9, 9, dtype=dtype, device=dev)
-    H_ba = torch.zeros(B, 9, 3, dtype=dtype, device=dev)
-    H_bg = torch.zeros(B, 9, 3, dtype=dtype, device=dev)
+    if scheme == "tangent":
+        thetas, w_t, theta = _tangent_rotation(
+            torch.zeros(B, 3, dtype=dtype, device=dev), w, h)
+        th = flat(thetas)
+        Rk = unflat(so3.exp(th))
+        Jr = unflat(so3.right_jacobian(th))
+        Jr_inv = unflat(so3.right_jacobian_inv(th))
+        w_t_H_theta = -Jr_inv @ unflat(_dexp_apply_jacobian(th, flat(w_t)))
+        a_nav_H_theta = Rk @ so3.hat(-a) @ Jr
+        A_rr = eye3 + w_t_H_theta * hc
+        C_r = Jr_inv * hc
+    else:
+        wh = flat(w * h[..., None])
+        step = unflat(so3.exp(wh))
+        C = _prefix_products(step)  # rotation after each step
+        R_end = C[:, -1]
+        Rk = torch.cat([eye3[:, :1], C[:, :-1]], 1)  # rotation at the start of each step
+        a_nav_H_theta = Rk @ so3.hat(-a)
+        A_rr = step.transpose(-1, -2)
+        C_r = unflat(so3.right_jacobian(wh)) * hc
+
+    # Position and velocity: sums of the rotated accelerations (no recursion left).
+    a_nav = (Rk @ a[..., None])[..., 0]
+    dv_k = a_nav * h[..., None]
+    v_incl = torch.cumsum(dv_k, 1)
+    v_before = v_incl - dv_k
+    v = v_incl[:, -1]
+    p = (v_before * h[..., None] + a_nav * h22[..., 0]).sum(1)
+    T = h.sum(1)
+
+    A = _blocks([
+        [A_rr, z3, z3],
+        [a_nav_H_theta * h22, eye3, eye3 * hc],
+        [a_nav_H_theta * hc, z3, eye3],
+    ])
+    Bm = torch.cat([z3, Rk * h22, Rk * hc], -2)
+    Cm = torch.cat([C_r, z3, z3], -2)
     iCov = torch.zeros(9, 9, dtype=dtype, device=dev)
     iCov[3:6, 3:6] = torch.eye(3, dtype=dtype, device=dev) * Qi
-    cov15 = torch.zeros(B, 15, 15, dtype=dtype, device=dev) if combined else None
+    hq = hs[..., None, None]
+    Q = ((Qa / hq) * (Bm @ Bm.transpose(-1, -2)) + (Qg / hq) * (Cm @ Cm.transpose(-1, -2))
+         + iCov * hc)
+    Phi = _suffix_products(A)
+    cov = (Phi @ Q @ Phi.transpose(-1, -2)).sum(1)
+    H = -(Phi @ torch.cat([Bm, Cm], -1)).sum(1)  # [d/d b_acc | d/d b_gyro] (B, 9, 6)
+    H_ba, H_bg = H[..., :3], H[..., 3:]
+
+    cov15 = None
     if combined:
-        rw15 = torch.zeros(15, 15, dtype=dtype, device=dev)
-        rw15[:9, :9] = iCov
-        rw15[9:12, 9:12] = torch.eye(3, dtype=dtype, device=dev) * params.acc_random_walk**2
-        rw15[12:15, 12:15] = torch.eye(3, dtype=dtype, device=dev) * params.gyro_random_walk**2
-        low15 = torch.cat([torch.zeros(B, 6, 9, dtype=dtype, device=dev),
-                           torch.eye(6, dtype=dtype, device=dev).expand(B, 6, 6)], -1)
-
-    full = valid_all.all(0).tolist()  # steps without padding skip the masking
-    for k in range(N):
-        valid = valid_all[:, k]
-        h = dt[:, k] if full[k] else torch.where(valid, dt[:, k], torch.ones_like(dt[:, k]))
-        hc = h[:, None, None]
-        a = acc[:, k] - bias_acc
-        w = gyro[:, k] - bias_gyro
-        if scheme == "tangent":
-            Rk = so3.exp(theta)
-            Jr = so3.right_jacobian(theta)
-            Jr_inv = so3.right_jacobian_inv(theta)
-            w_t = (Jr_inv @ w[..., None])[..., 0]
-            w_t_H_theta = -Jr_inv @ _dexp_apply_jacobian(theta, w_t)
-            a_nav_H_theta = Rk @ so3.hat(-a) @ Jr
-            A_rr = eye3 + w_t_H_theta * hc
-            C_r = Jr_inv * hc
-            new_theta = theta + w_t * h[:, None]
-            new_R = R
-        else:
-            Rk = R
-            step = so3.exp(w * h[:, None])
-            a_nav_H_theta = Rk @ so3.hat(-a)
-            A_rr = step.transpose(-1, -2)
-            C_r = so3.right_jacobian(w * h[:, None]) * hc
-            new_theta = theta
-            new_R = R @ step
-        a_nav = (Rk @ a[..., None])[..., 0]
-        h22 = 0.5 * h * h
-        new_p = p + v * h[:, None] + a_nav * h22[:, None]
-        new_v = v + a_nav * h[:, None]
-        A = _blocks([
-            [A_rr, z3, z3],
-            [a_nav_H_theta * h22[:, None, None], eye3, eye3 * hc],
-            [a_nav_H_theta * hc, z3, eye3],
-        ])
-        Bm = torch.cat([z3, Rk * h22[:, None, None], Rk * hc], -2)
-        Cm = torch.cat([C_r, z3, z3], -2)
-        new_cov = (
-            A @ cov @ A.transpose(-1, -2)
-            + (Qa / hc) * (Bm @ Bm.transpose(-1, -2))
-            + (Qg / hc) * (Cm @ Cm.transpose(-1, -2))
-            + iCov * hc
-        )
-        if combined:
-            F = torch.cat([torch.cat([A, Bm, Cm], -1), low15], -2)
-            top = torch.cat([Bm, Cm], -1)  # noise enters the [rot, pos, vel] rows
-            Q = torch.zeros(B, 6, 6, dtype=dtype, device=dev)
-            Q[:, :3, :3] = torch.eye(3, dtype=dtype, device=dev) * Qa
-            Q[:, 3:, 3:] = torch.eye(3, dtype=dtype, device=dev) * Qg
-            noise = torch.zeros(B, 15, 15, dtype=dtype, device=dev)
-            noise[:, :9, :9] = top @ (Q / hc) @ top.transpose(-1, -2)
-            new_cov15 = F @ cov15 @ F.transpose(-1, -2) + noise + rw15 * hc
-            cov15 = new_cov15 if full[k] else torch.where(valid[:, None, None], new_cov15, cov15)
-        new_H_ba = A @ H_ba - Bm
-        new_H_bg = A @ H_bg - Cm
-
-        if full[k]:
-            theta, R, p, v, T = new_theta, new_R, new_p, new_v, T + h
-            cov, H_ba, H_bg = new_cov, new_H_ba, new_H_bg
-            continue
-        v1, v2 = valid[:, None], valid[:, None, None]
-        theta = torch.where(v1, new_theta, theta)
-        R = torch.where(v2, new_R, R)
-        p = torch.where(v1, new_p, p)
-        v = torch.where(v1, new_v, v)
-        T = torch.where(valid, T + h, T)
-        cov = torch.where(v2, new_cov, cov)
-        H_ba = torch.where(v2, new_H_ba, H_ba)
-        H_bg = torch.where(v2, new_H_bg, H_bg)
+        low = torch.cat([torch.zeros(B, N, 6, 9, dtype=dtype, device=dev),
+                         torch.eye(6, dtype=dtype, device=dev).expand(B, N, 6, 6)], -1)
+        F = torch.cat([torch.cat([A, Bm, Cm], -1), low], -2)
+        rw = torch.zeros(6, 6, dtype=dtype, device=dev)
+        rw[:3, :3] = torch.eye(3, dtype=dtype, device=dev) * params.acc_random_walk**2
+        rw[3:, 3:] = torch.eye(3, dtype=dtype, device=dev) * params.gyro_random_walk**2
+        zq = torch.zeros(B, N, 9, 6, dtype=dtype, device=dev)
+        Q15 = torch.cat([torch.cat([Q, zq], -1),
+                         torch.cat([zq.transpose(-1, -2), rw * hc], -1)], -2)
+        Phi15 = _suffix_products(F)
+        cov15 = (Phi15 @ Q15 @ Phi15.transpose(-1, -2)).sum(1)
 
     if scheme == "tangent":
         dR = so3.exp(theta)
     else:
-        dR = R
-        theta = so3.log(R)
+        dR = R_end
+        theta = so3.log(R_end)
     return Preintegration(
         dt=T, dR=dR, dp=p, dv=v, cov=cov,
         J_R_bg=H_bg[:, 0:3], J_p_ba=H_ba[:, 3:6], J_p_bg=H_bg[:, 3:6],
