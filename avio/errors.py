@@ -46,5 +46,9 @@ class EvaluationError(AvioError):
     """Trajectories that cannot be evaluated (no overlap in time, too few poses)."""
 
 
+class SolverError(AvioError):
+    """A window the solver cannot solve (e.g. GTSAM finds the linear system indeterminate)."""
+
+
 class ConfigError(AvioError):
     """Invalid configuration or command-line combination."""

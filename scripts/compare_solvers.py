@@ -38,7 +38,7 @@ from avio.backend.synthetic_windows import (
     windows_from_sequence,
 )
 from avio.backend.window import load_window
-from avio.errors import AvioError
+from avio.errors import AvioError, SolverError
 
 
 def _windows(args: argparse.Namespace, config: SolveConfig):
@@ -82,20 +82,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--marginalized", action="store_true")
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--damping", type=float, default=1e-4)
+    ap.add_argument("--n-fixed", type=int, default=2,
+                    help="visual mode: leading keyframes held fixed (gauge and scale)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--json", type=Path, required=True)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        config = SolveConfig(mode=args.mode, iters=args.iters, damping=args.damping)
+        config = SolveConfig(mode=args.mode, iters=args.iters, damping=args.damping,
+                             n_fixed=args.n_fixed)
         dtype = getattr(torch, args.dtype)
         n = len(args.window) if args.window else args.windows
-        results = [compare_window(w, config, dtype, args.device)
-                   for w in tqdm(_windows(args, config), total=n, file=sys.stderr)]
+        results, failed = [], []
+        for i, w in enumerate(tqdm(_windows(args, config), total=n, file=sys.stderr)):
+            try:
+                results.append(compare_window(w, config, dtype, args.device))
+            except SolverError as exc:  # reported, not hidden: counted in the summary
+                failed.append(i)
+                print(f"window {i}: {exc}", file=sys.stderr)
+        if not results:
+            raise SolverError(f"GTSAM could not solve any of the {n} windows")
     except AvioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     summary = summarize(results)
+    summary["gtsam_failed_windows"] = failed
     summary.update(mode=args.mode, dtype=args.dtype, preset=args.preset,
                    marginalized=bool(args.marginalized))
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ import numpy as np
 from avio.backend.keys import B, D, V, X
 from avio.backend.problem import SolveConfig, check_window_for, imu_params
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
+from avio.errors import SolverError
 from avio.factors.bias_prior import bias_prior_factor
 from avio.factors.imu import imu_factor
 from avio.factors.reprojection import (
@@ -292,7 +293,7 @@ def gauss_newton(built: GtsamGraph, iters: int, damping: float, schur: bool = Tr
         values = built.values
         for _ in range(iters):
             lin = damped_linear_graph(built, values, damping)
-            delta = lin.optimize()
+            delta = _optimize(lin)
             values = values.retract(delta)
         return values
     return _schur_gauss_newton(built, iters, damping)
@@ -317,7 +318,7 @@ def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.
         lin = built.other.linearize(states)
         lin.push_back(damp)
         _push_hessian(lin, [X(k) for k in free], red.S, red.y)
-        delta = lin.optimize()
+        delta = _optimize(lin)
         dx = np.concatenate([delta.at(X(k)) for k in free]) if free else np.zeros(0)
         d = d + red.depth_step(dx)
         states = states.retract(delta)
@@ -403,3 +404,15 @@ def solve_window(window: Window, config: SolveConfig, with_cost: bool = True,
     out = window_from_values(window, values, config.uses_imu)
     cost = graph_cost(built, values) if with_cost else float("nan")
     return GtsamStepResult(out, cost, ms, values)
+
+
+def _optimize(lin: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
+    """GTSAM's linear solve, with its indeterminate-system failure as a clear SolverError."""
+    try:
+        return lin.optimize()
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()
+        raise SolverError(
+            "GTSAM found the window's linear system indeterminate (" + " ".join(first[:3])
+            + "); more damping or more fixed frames (visual mode) make it solvable"
+        ) from None

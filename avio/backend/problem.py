@@ -25,7 +25,7 @@ class SolveConfig:
     mode: str = "learned"
     iters: int = 2
     damping: float = 1e-4
-    n_fixed: int = 1  # visual mode only: frames held fixed
+    n_fixed: int = 2  # visual mode only: frames held fixed (2 also fixes the monocular scale)
     first_rot_sigma: float = 1e-3  # rad
     first_trans_sigma: float = 1e-3  # m
     first_vel_sigma: float = 0.1  # m/s
