@@ -1,0 +1,88 @@
+"""Classic front end: OpenCV pyramidal Lucas-Kanade tracking from each patch to each target.
+
+Tracking starts from the edge's initial reprojection (``OPTFLOW_USE_INITIAL_FLOW``), is checked
+by tracking back to the source (forward-backward check), and the confidence per axis is
+``exp(-|fb error| / fb_sigma)``; failed or inconsistent tracks keep the initial pixel with a
+near-zero confidence, so the back end ignores them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from avio.frontend.edges import EdgeSet, PatchSet
+
+MIN_CONF = 1e-3
+
+
+class KltFrontend:
+    """Pyramidal LK over stored full-resolution frames; fills :class:`EdgeSet`."""
+
+    name = "klt"
+
+    def __init__(self, win_size: int = 21, levels: int = 3, fb_threshold_px: float = 1.0,
+                 fb_sigma_px: float = 0.5, max_corners_quality: float = 0.01) -> None:
+        self.win = (win_size, win_size)
+        self.levels, self.fb_threshold, self.fb_sigma = levels, fb_threshold_px, fb_sigma_px
+        self.quality = max_corners_quality
+        self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        self.frames: dict[int, np.ndarray] = {}
+
+    def add_frame(self, frame_id: int, image: np.ndarray) -> None:
+        if image.ndim != 2 or image.dtype != np.uint8:
+            raise ValueError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
+        self.frames[int(frame_id)] = image
+
+    def remove_frame(self, frame_id: int) -> None:
+        self.frames.pop(int(frame_id), None)
+
+    def select_patches(self, frame_id: int, n: int, generator: torch.Generator | None = None
+                       ) -> torch.Tensor:
+        """Shi-Tomasi corners (strongest first), padded with random pixels if too few."""
+        img = self.frames[int(frame_id)]
+        h, w = img.shape
+        pts = cv2.goodFeaturesToTrack(img, n, self.quality, 8, blockSize=7)
+        uv = np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2)
+        if len(uv) < n:
+            g = generator if generator is not None else torch.Generator().manual_seed(0)
+            extra = torch.rand(n - len(uv), 2, generator=g) * torch.tensor([w - 9.0, h - 9.0]) + 4
+            uv = np.concatenate([uv, extra.numpy()])
+        return torch.from_numpy(uv[:n].astype(np.float32))
+
+    def _track(self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, p1: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+        p1f, st_f, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0, p1.copy(), winSize=self.win,
+                                                maxLevel=self.levels, criteria=self.criteria,
+                                                flags=flags)
+        p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(dst, src, p1f, p0.copy(), winSize=self.win,
+                                                maxLevel=self.levels, criteria=self.criteria,
+                                                flags=flags)
+        fb = np.abs(p0b - p0).reshape(-1, 2)
+        ok = ((st_f[:, 0] == 1) & (st_b[:, 0] == 1)
+              & (np.linalg.norm(fb, axis=1) < self.fb_threshold))
+        return p1f, fb, ok
+
+    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                init_uv: torch.Tensor) -> EdgeSet:
+        e = edge_patch.shape[0]
+        target = init_uv.detach().double().clone()
+        conf = torch.full((e, 2), MIN_CONF, dtype=torch.float64)
+        src = patches.frame[edge_patch]
+        pair = torch.stack([src, edge_dst], -1)
+        for s, d in torch.unique(pair, dim=0).tolist():
+            if s not in self.frames or d not in self.frames:
+                raise KeyError(f"frame {s if s not in self.frames else d} was never added")
+            sel = ((src == s) & (edge_dst == d)).nonzero(as_tuple=True)[0]
+            p0 = patches.uv[edge_patch[sel]].detach().numpy().astype(np.float32).reshape(-1, 1, 2)
+            p1 = init_uv[sel].detach().numpy().astype(np.float32).reshape(-1, 1, 2)
+            p1f, fb, ok = self._track(self.frames[s], self.frames[d], p0, p1)
+            okt = torch.from_numpy(ok)
+            idx = sel[okt]
+            target[idx] = torch.from_numpy(p1f.reshape(-1, 2)[ok]).double()
+            c = np.exp(-fb.reshape(-1, 2)[ok] / self.fb_sigma)
+            conf[idx] = torch.from_numpy(np.clip(c, MIN_CONF, 1 - MIN_CONF)).double()
+        dtype = init_uv.dtype
+        return EdgeSet(patches, edge_patch, edge_dst, init_uv, target.to(dtype), conf.to(dtype))

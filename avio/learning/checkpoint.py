@@ -1,0 +1,105 @@
+"""Atomic training checkpoints and the shipped safetensors weights of the front end.
+
+Checkpoints (``torch.save`` of model, optimiser, scheduler, step) are written to a temporary
+file in the target folder and moved into place with ``os.replace``, so a crash never leaves a
+half-written file. The shipped weights are a safetensors file whose metadata carries the
+network config and training facts, plus a readable ``.json`` copy of that metadata beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, safe_open, save_file
+
+from avio.errors import WeightsError
+from avio.learning.frontend_net import FrontendConfig, FrontendNet
+
+FORMAT = "avio-frontend-v1"
+
+
+def _atomic(path: Path, write: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
+    """Write a resumable training state atomically."""
+    _atomic(Path(path), lambda tmp: torch.save(state, tmp))
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a training state written by :func:`save_checkpoint` (WeightsError if unusable)."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(path, "checkpoint not found")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many kinds on corrupt files
+        raise WeightsError(path, f"unreadable checkpoint: {exc}") from exc
+
+
+def export_weights(net: FrontendNet, path: str | Path, info: dict[str, Any]) -> None:
+    """Write ``net``'s weights as safetensors plus ``<path>.json`` metadata (config + ``info``)."""
+    path = Path(path)
+    meta = {"format": FORMAT, "config": net.config.to_dict(), **info}
+    tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
+    header = {"avio": json.dumps(meta, sort_keys=True)}
+    _atomic(path, lambda tmp: save_file(tensors, tmp, metadata=header))
+    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    _atomic(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(text))
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The metadata stored inside a safetensors weights file."""
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(path, "weights file not found")
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            header = fh.metadata() or {}
+    except (SafetensorError, OSError) as exc:
+        raise WeightsError(path, f"not a safetensors file: {exc}") from exc
+    if "avio" not in header:
+        raise WeightsError(path, "no avio metadata (not an avio front-end weights file)")
+    meta = json.loads(header["avio"])
+    if meta.get("format") != FORMAT:
+        raise WeightsError(path, f"format {meta.get('format')!r}, expected {FORMAT!r}")
+    return meta
+
+
+def load_frontend(path: str | Path) -> FrontendNet:
+    """Build the network described by a weights file and load its parameters (eval mode)."""
+    path = Path(path)
+    meta = read_metadata(path)
+    net = FrontendNet(FrontendConfig.from_dict(meta["config"]))
+    tensors = load_file(str(path))
+    expected = net.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    extra = sorted(set(tensors) - set(expected))
+    bad = [k for k in expected if k in tensors and tensors[k].shape != expected[k].shape]
+    if missing or extra or bad:
+        raise WeightsError(path, f"weights do not match the config: missing {missing[:3]}, "
+                                 f"unexpected {extra[:3]}, wrong shape {bad[:3]}")
+    net.load_state_dict(tensors)
+    return net.eval()
+
+
+def default_weights_path() -> Path:
+    """The shipped CPU-preset weights inside the package."""
+    return Path(__file__).resolve().parents[1] / "weights" / "frontend_cpu.safetensors"

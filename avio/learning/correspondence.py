@@ -1,0 +1,135 @@
+"""(C) Correspondence predictor: per edge, a 2-D flow correction and a 2-D confidence.
+
+An *edge* links a patch (anchored in its source frame) to a target frame. Its inputs are the
+correlation of the patch's matching features with the target's feature pyramid around the
+current reprojection (2 levels, radius 3), and the patch's context feature; edges then exchange
+information with the same patch's edges to neighbouring target frames and through soft
+aggregation over the same patch and over the same frame pair (DPVO's update operator).
+Unlike DPVO there is **no hidden state**: each call starts from the inputs alone, so a call does
+not depend on earlier calls (the Adaptive-VIO change).
+
+Correlation detail: the 3x3 patch is moved as a rigid block (its target footprint is the
+reprojected centre plus integer offsets), so all correlations of one edge and level read one
+9x9 grid. At the coarse level the footprint is one coarse pixel per patch pixel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from avio.learning.patchify import bilinear_sample, patch_offsets
+
+
+def feature_pyramid(fmap: torch.Tensor, levels: int) -> list[torch.Tensor]:
+    """Matching features (F,C,h,w) -> list of ``levels`` maps, each average-pooled by 2."""
+    out = [fmap]
+    for _ in range(levels - 1):
+        out.append(nn.functional.avg_pool2d(out[-1], 2))
+    return out
+
+
+def correlation(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: torch.Tensor,
+                edge_dst: torch.Tensor, coords: torch.Tensor, radius: int = 3,
+                patch_radius: int = 1) -> torch.Tensor:
+    """Correlation features (E, levels * K * (2*radius+1)^2) for every edge.
+
+    ``gmap`` (P,C,K) are the patches' matching features (K = (2*patch_radius+1)^2), ``coords``
+    (E,2) the current reprojection of each patch centre into frame ``edge_dst`` in level-0
+    feature pixels.
+    """
+    c = gmap.shape[1]
+    span = radius + patch_radius
+    grid = patch_offsets(span, coords.device)  # (G,2), G = (2*span+1)^2
+    side = 2 * span + 1
+    win = patch_offsets(radius, coords.device).long()  # (W,2)
+    offs = patch_offsets(patch_radius, coords.device).long()  # (K,2)
+    xy = offs[:, None, :] + win[None, :, :] + span  # (K,W,2) position in the grid
+    gather_idx = (xy[..., 1] * side + xy[..., 0]).reshape(-1)  # (K*W,)
+    g = gmap[edge_patch].transpose(1, 2)  # (E,K,C)
+    feats = []
+    for level, fl in enumerate(pyramid):
+        centre = coords / (2**level)
+        samples = bilinear_sample(fl, edge_dst, centre[:, None, :] + grid[None])  # (E,C,G)
+        dots = torch.bmm(g, samples) / math.sqrt(c)  # (E,K,G)
+        k = dots.shape[1]
+        idx = gather_idx.view(1, k, -1).expand(dots.shape[0], k, -1)
+        feats.append(dots.gather(2, idx).reshape(dots.shape[0], -1))
+    return torch.cat(feats, -1)
+
+
+def neighbor_edges(edge_patch: torch.Tensor, edge_dst: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each edge (k, j): index of edge (k, j-1) and of (k, j+1), or -1 where absent."""
+    m = int(edge_dst.max().item()) + 3 if edge_dst.numel() else 3
+    key = edge_patch * m + edge_dst + 1
+    order = torch.argsort(key)
+    sk = key[order]
+
+    def find(q: torch.Tensor) -> torch.Tensor:
+        pos = torch.searchsorted(sk, q).clamp(max=max(sk.numel() - 1, 0))
+        hit = sk[pos] == q if sk.numel() else torch.zeros_like(q, dtype=torch.bool)
+        return torch.where(hit, order[pos], torch.full_like(q, -1))
+
+    return find(key - 1), find(key + 1)
+
+
+class SoftAggregate(nn.Module):
+    """Softmax-weighted pooling of edge features over a group, broadcast back to each edge."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.f, self.g, self.h = nn.Linear(dim, dim), nn.Linear(dim, dim), nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+        _, inv = torch.unique(group, return_inverse=True)
+        n = int(inv.max().item()) + 1 if inv.numel() else 0
+        idx = inv[:, None].expand_as(x)
+        logits = self.g(x)
+        gmax = x.new_full((n, x.shape[1]), -torch.inf).scatter_reduce(
+            0, idx, logits, "amax", include_self=True)
+        w = torch.exp(logits - gmax[inv].detach())
+        wsum = x.new_zeros(n, x.shape[1]).index_add(0, inv, w)
+        y = x.new_zeros(n, x.shape[1]).index_add(0, inv, self.f(x) * w) / wsum
+        return self.h(y)[inv]
+
+
+class CorrespondencePredictor(nn.Module):
+    """Edge inputs -> flow delta (E,2) in feature pixels and confidence (E,2) in (0,1)."""
+
+    def __init__(self, corr_dim: int, context_dim: int, dim: int) -> None:
+        super().__init__()
+        self.corr_mlp = nn.Sequential(
+            nn.Linear(corr_dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim),
+            nn.LayerNorm(dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
+        self.context = nn.Linear(context_dim, dim)
+        self.norm = nn.LayerNorm(dim)
+        self.prev = nn.Sequential(nn.ReLU(), nn.Linear(dim, dim))
+        self.next = nn.Sequential(nn.ReLU(), nn.Linear(dim, dim))
+        self.agg_patch = SoftAggregate(dim)
+        self.agg_pair = SoftAggregate(dim)
+        self.gate = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.Sigmoid())
+        self.res = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.ReLU(inplace=True),
+                                 nn.Linear(dim, dim))
+        self.delta = nn.Sequential(nn.ReLU(), nn.Linear(dim, 2))
+        self.conf = nn.Sequential(nn.ReLU(), nn.Linear(dim, 2))
+        nn.init.zeros_(self.delta[1].weight)
+        nn.init.zeros_(self.delta[1].bias)
+
+    def forward(self, corr: torch.Tensor, context: torch.Tensor, edge_patch: torch.Tensor,
+                edge_src: torch.Tensor, edge_dst: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``corr`` (E,corr_dim), ``context`` (E,context_dim) of each edge's patch; frame ids."""
+        x = self.norm(self.context(context) + self.corr_mlp(corr))
+        ip, inx = neighbor_edges(edge_patch, edge_dst)
+        zero = x.new_zeros(1, x.shape[1])
+        xp = torch.cat([x, zero])  # index -1 reads the zero row
+        x = x + self.prev(xp[ip])
+        x = x + self.next(torch.cat([x, zero])[inx])
+        x = x + self.agg_patch(x, edge_patch)
+        pair = edge_src * (int(edge_dst.max().item()) + 1 if edge_dst.numel() else 1) + edge_dst
+        x = x + self.agg_pair(x, pair)
+        x = x + self.gate(x) * self.res(x)
+        return self.delta(x), torch.sigmoid(self.conf(x))

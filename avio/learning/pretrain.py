@@ -1,0 +1,401 @@
+"""Supervised pre-training of the front end on synthetic clips (DPVO recipe, scaled down).
+
+One training example is a clip with ground-truth depth and body poses. Patches are sampled per
+frame (gradient-biased and random), every patch is linked to every other frame of the clip, and
+the state (poses of frames >= ``n_fixed``, inverse depths) is perturbed. Then ``n_updates`` unrolled
+steps: reproject with the current state, predict flow delta + confidence, and (if ``use_ba``)
+run two visual-only Gauss-Newton iterations (``avio.backend.torch_ba.visual_gauss_newton``).
+Losses: end-point error of the predicted targets and, with BA, of the reprojections through the
+refined state, a pose loss, and a confidence calibration term (BCE against exp(-|error|/2px)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as fn
+from torch import nn
+
+from avio.geometry import so3
+from avio.geometry.projection import backproject, camera_poses, project
+from avio.learning.encoder import STRIDE, normalize_image
+from avio.learning.flow_data import Clip
+from avio.learning.frontend_net import FrontendNet
+from avio.learning.patchify import gradient_score, select_centers
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Upper bounds of the initial-state noise; each clip draws its own scale in [0, bound]."""
+
+    rot_deg: float = 1.5
+    trans_m: float = 0.08
+    log_inv_depth: float = 0.3
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Per-step recipe: unrolled updates, BA on/off, loss weights, patch mix."""
+
+    n_updates: int = 3
+    use_ba: bool = True
+    ba_iters: int = 2
+    n_fixed: int = 2  # exact, fixed poses (gauge and monocular scale)
+    pose_weight: float = 10.0
+    conf_weight: float = 1.0
+    max_init_epe_px: float = 24.0
+    loss_clamp_px: float = 32.0
+    loss_clamp_rad: float = 0.2
+    loss_clamp_m: float = 0.5
+    gradient_fraction: float = 0.67
+    perturbation: Perturbation = Perturbation()
+
+
+def transform_points(R_wb: torch.Tensor, t_wb: torch.Tensor, T_bc: torch.Tensor,
+                     K: torch.Tensor, uv: torch.Tensor, inv_depth: torch.Tensor,
+                     src: torch.Tensor, dst: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Like ``projection.reproject`` but also returns the target-camera depth (E,)."""
+    R_wc, t_wc = camera_poses(R_wb, t_wb, T_bc)
+    X = backproject(uv, inv_depth, K)
+    Xw = (R_wc[src] @ X[..., None])[..., 0] + t_wc[src]
+    Xd = (R_wc[dst].transpose(-1, -2) @ (Xw - t_wc[dst])[..., None])[..., 0]
+    uvd, front = project(Xd, K)
+    return uvd, front, Xd[..., 2]
+
+
+def sample_depth(depth: torch.Tensor, frame: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Nearest-pixel depth (N,) of frames ``frame`` at pixels ``uv`` (N,2); 0 outside."""
+    h, w = depth.shape[-2:]
+    u, v = uv[:, 0].round().long(), uv[:, 1].round().long()
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = depth[frame, v.clamp(0, h - 1), u.clamp(0, w - 1)]
+    return torch.where(inside, out, torch.zeros_like(out))
+
+
+@dataclass
+class EdgeProblem:
+    """Patches, all-pairs edges, ground truth and the perturbed initial state of one clip."""
+
+    patch_frame: torch.Tensor
+    centers: torch.Tensor  # feature px
+    patch_uv: torch.Tensor  # image px
+    inv_depth_gt: torch.Tensor
+    edge_patch: torch.Tensor
+    edge_dst: torch.Tensor
+    gt_uv: torch.Tensor
+    gt_valid: torch.Tensor
+    R0: torch.Tensor
+    t0: torch.Tensor
+    d0: torch.Tensor
+
+
+def build_problem(clip: Clip, score: torch.Tensor, patches_per_frame: int,
+                  settings: TrainSettings, gen: torch.Generator) -> EdgeProblem:
+    """Sample patches with valid depth, build edges, ground truth and a perturbed state."""
+    n_frames, h, w = clip.images.shape
+    dfeat = clip.depth[:, ::STRIDE, ::STRIDE][:, : score.shape[1], : score.shape[2]]
+    n_grad = int(round(settings.gradient_fraction * patches_per_frame))
+    centers, frames = [], []
+    for f in range(n_frames):
+        valid = dfeat[f] > 0.05
+        c_g = select_centers(score[f], n_grad, "gradient", gen, valid)
+        taken = torch.zeros_like(valid)
+        taken[c_g[:, 1].long(), c_g[:, 0].long()] = True
+        c_r = select_centers(score[f], patches_per_frame - n_grad, "random", gen, valid & ~taken)
+        centers.append(torch.cat([c_g, c_r]))
+        frames.append(torch.full((patches_per_frame,), f, dtype=torch.long))
+    centers, patch_frame = torch.cat(centers), torch.cat(frames)
+    patch_uv = centers * STRIDE
+    inv_depth_gt = 1.0 / sample_depth(clip.depth, patch_frame, patch_uv)
+    n_p = centers.shape[0]
+    edge_patch = torch.arange(n_p).repeat_interleave(n_frames)
+    edge_dst = torch.arange(n_frames).repeat(n_p)
+    keep = edge_dst != patch_frame[edge_patch]
+    edge_patch, edge_dst = edge_patch[keep], edge_dst[keep]
+    src = patch_frame[edge_patch]
+    K, T_bc = clip.intrinsics, clip.T_bc
+    gt_uv, front, z = transform_points(clip.R_wb, clip.t_wb, T_bc, K, patch_uv[edge_patch],
+                                       inv_depth_gt[edge_patch], src, edge_dst)
+    inside = ((gt_uv[:, 0] >= 0) & (gt_uv[:, 0] <= w - 1)
+              & (gt_uv[:, 1] >= 0) & (gt_uv[:, 1] <= h - 1))
+    z_seen = sample_depth(clip.depth, edge_dst, gt_uv)
+    visible = (z_seen > 0) & (z < 1.05 * z_seen + 0.05)
+    gt_valid = front & inside & visible
+    # perturbed initial state, the first n_fixed frames exact (the gauge and the scale)
+    p = settings.perturbation
+    s = torch.rand(3, generator=gen)
+    rvec = torch.randn(n_frames, 3, generator=gen) * (s[0] * p.rot_deg * torch.pi / 180)
+    tvec = torch.randn(n_frames, 3, generator=gen) * (s[1] * p.trans_m)
+    rvec[: settings.n_fixed] = 0.0
+    tvec[: settings.n_fixed] = 0.0
+    R0 = clip.R_wb @ so3.exp(rvec)
+    t0 = clip.t_wb + tvec
+    d0 = inv_depth_gt * torch.exp(torch.randn(n_p, generator=gen) * (s[2] * p.log_inv_depth))
+    return EdgeProblem(patch_frame, centers, patch_uv, inv_depth_gt, edge_patch, edge_dst,
+                       gt_uv, gt_valid, R0, t0, d0)
+
+
+def pose_error(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor,
+               max_rot: float = torch.inf, max_trans: float = torch.inf
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean rotation angle (rad) and translation error (m) of frames >= 1 relative to frame 0.
+
+    Per-frame errors are clamped at ``max_rot`` / ``max_trans`` (a robust loss: one diverged
+    solve must not dominate the gradient).
+    """
+    dR = R[0].T @ R[1:]
+    dR_gt = R_gt[0].T @ R_gt[1:]
+    ang = so3.log(dR_gt.transpose(-1, -2) @ dR).norm(dim=-1)
+    dt = (R[0].T @ (t[1:] - t[0])[..., None])[..., 0]
+    dt_gt = (R_gt[0].T @ (t_gt[1:] - t_gt[0])[..., None])[..., 0]
+    return ang.clamp(max=max_rot).mean(), (dt - dt_gt).norm(dim=-1).clamp(max=max_trans).mean()
+
+
+class PretrainObjective(nn.Module):
+    """Wraps the network so that one ``forward(clip)`` returns the loss (DDP-friendly)."""
+
+    def __init__(self, net: FrontendNet, settings: TrainSettings) -> None:
+        super().__init__()
+        self.net, self.settings = net, settings
+
+    def forward(self, clip: Clip, gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+        """Loss of one clip (mean over the unrolled updates) and scalar metrics for logging.
+
+        Raises ValueError when the clip has fewer than 8 usable edges and FloatingPointError on
+        a non-finite loss; the training loop then draws another clip.
+        """
+        st, net = self.settings, self.net
+        n_frames, h, w = clip.images.shape
+        feats = net.encode(clip.images)
+        with torch.no_grad():
+            score = gradient_score(normalize_image(clip.images))
+        pb = build_problem(clip, score, net.config.patches_per_frame, st, gen)
+        gmap, ctx = net.patch_features(feats, pb.patch_frame, pb.centers)
+        K, T_bc = clip.intrinsics, clip.T_bc
+        src = pb.patch_frame[pb.edge_patch]
+        R, t, d = pb.R0, pb.t0, pb.d0
+        init_uv, front, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                             d[pb.edge_patch], src, pb.edge_dst)
+        init_epe = (init_uv - pb.gt_uv).norm(dim=-1)
+        mask = pb.gt_valid & front & (init_epe < st.max_init_epe_px)
+        if int(mask.sum()) < 8:
+            raise ValueError("fewer than 8 usable edges in this clip")
+        mf = mask.float()
+        with torch.no_grad():
+            rot0, tr0 = pose_error(R, t, clip.R_wb, clip.t_wb)
+        total = clip.images.new_zeros((), dtype=torch.float32)
+        metrics: dict[str, float] = {}
+        coords = (init_uv / STRIDE).detach()
+        target = init_uv
+        for it in range(st.n_updates):
+            if it > 0 and st.use_ba:  # reproject through the refined state
+                uv, _, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                            d[pb.edge_patch], src, pb.edge_dst)
+                coords = (uv / STRIDE).detach()
+            elif it > 0:  # no solver: the next call starts at the previous targets
+                coords = (target / STRIDE).detach()
+            delta, conf = net.predict(feats, gmap, ctx, pb.patch_frame, pb.edge_patch,
+                                      pb.edge_dst, coords)
+            target = (coords + delta) * STRIDE
+            err = target - pb.gt_uv
+            epe = err.norm(dim=-1)
+            # clamped: an edge driven far off by a diverged solve must not dominate the loss
+            loss_flow = (epe.clamp(max=st.loss_clamp_px) * mf).sum() / mf.sum()
+            conf_target = torch.exp(-err.detach().abs() / 2.0)
+            loss_conf = (fn.binary_cross_entropy(conf.clamp(1e-6, 1 - 1e-6), conf_target,
+                                                reduction="none").mean(-1) * mf).sum() / mf.sum()
+            loss = loss_flow + st.conf_weight * loss_conf
+            if st.use_ba:
+                from avio.backend.torch_ba import visual_gauss_newton
+
+                wgt = conf * mf[:, None]
+                R, t, d = visual_gauss_newton(R, t, d, pb.patch_uv, pb.patch_frame,
+                                              pb.edge_patch, pb.edge_dst, target, wgt, K, T_bc,
+                                              n_fixed=st.n_fixed, iters=st.ba_iters,
+                                              image_size=(float(w), float(h)))
+                d = d.clamp(1e-3, 10.0)
+                uv_ba, _, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                               d[pb.edge_patch], src, pb.edge_dst)
+                epe_ba = (uv_ba - pb.gt_uv).norm(dim=-1).clamp(max=st.loss_clamp_px)
+                loss_ba = (epe_ba * mf).sum() / mf.sum()
+                rot_e, tr_e = pose_error(R, t, clip.R_wb, clip.t_wb, st.loss_clamp_rad,
+                                         st.loss_clamp_m)
+                loss = loss + loss_ba + st.pose_weight * (rot_e + tr_e)
+                metrics["epe_ba"] = float(loss_ba.detach())
+                metrics["rot_err_deg"] = float(rot_e.detach()) * 180 / torch.pi
+                metrics["trans_err_m"] = float(tr_e.detach())
+                R, t, d = R.detach(), t.detach(), d.detach()
+            if not torch.isfinite(loss):
+                raise FloatingPointError("non-finite loss")
+            total = total + loss / st.n_updates
+            if it == 0:
+                metrics["epe_pred_first"] = float(loss_flow.detach())
+        sel = mask
+        metrics.update(
+            loss=float(total.detach()), epe_init=float(init_epe[sel].mean()),
+            epe_pred=float(loss_flow.detach()), conf_loss=float(loss_conf.detach()),
+            within_1px=float((epe[sel] < 1.0).float().mean()), edges=float(sel.sum()),
+            rot_err_init_deg=float(rot0) * 180 / torch.pi, trans_err_init_m=float(tr0))
+        return total, metrics
+
+
+# --------------------------------------------------------------------------- training loop
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Everything one pre-training run needs; stored in checkpoints and the model card."""
+
+    data: tuple[str, ...]
+    out: str
+    preset: str = "cpu"
+    steps: int = 2000
+    lr: float = 4e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    clip_len: int = 5
+    crop: tuple[int, int] | None = (320, 192)
+    max_stride: int = 2
+    seed: int = 0
+    checkpoint_every: int = 50
+    log_every: int = 1
+    max_minutes: float | None = None
+    export: str | None = None
+    resume: bool = True
+    init_weights: str | None = None  # start from these weights (fresh optimiser and schedule)
+    settings: TrainSettings = TrainSettings()
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); initialises the gloo process group under torchrun."""
+    import os
+
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
+    """Train (or resume) and return the final running-mean metrics; rank 0 writes all files."""
+    import json
+    import time
+    from pathlib import Path
+
+    from torch.nn.parallel import DistributedDataParallel
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    from avio.learning.checkpoint import (
+        export_weights,
+        load_checkpoint,
+        load_frontend,
+        save_checkpoint,
+    )
+    from avio.learning.flow_data import ClipDataset, find_sequences
+    from avio.learning.frontend_net import preset
+
+    rank, world = _distributed()
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    sequences = [s for d in cfg.data for s in find_sequences(d)]
+    ds = ClipDataset(sequences, cfg.clip_len, size=10**9, seed=cfg.seed,
+                     max_stride=cfg.max_stride, crop=cfg.crop, augment=True)
+    net = FrontendNet(preset(cfg.preset))
+    objective = PretrainObjective(net, cfg.settings)
+    model: nn.Module = DistributedDataParallel(objective) if world > 1 else objective
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps + 1,
+                                                pct_start=0.05, cycle_momentum=False,
+                                                anneal_strategy="linear")
+    step, wall, skipped = 0, 0.0, 0
+    ckpt_path = out / "checkpoint.pt"
+    if cfg.resume and ckpt_path.is_file():
+        state = load_checkpoint(ckpt_path)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        step, wall = int(state["step"]), float(state["wall_seconds"])
+    elif cfg.init_weights:
+        init = load_frontend(cfg.init_weights)
+        if init.config != net.config:
+            raise ValueError(f"{cfg.init_weights}: preset {init.config.name!r} != {cfg.preset!r}")
+        net.load_state_dict(init.state_dict())
+    writer = SummaryWriter(str(out / "tb")) if rank == 0 else None
+    running: dict[str, float] = {}
+    history: list[dict[str, float]] = []
+
+    def mean_recent() -> dict[str, float]:
+        recent = history[-100:]
+        keys = set().union(*recent) if recent else set()
+        return {k: sum(h[k] for h in recent if k in h) / sum(k in h for h in recent)
+                for k in sorted(keys)}
+
+    def write_state(final: bool) -> None:
+        if rank != 0:
+            return
+        save_checkpoint(ckpt_path, {"model": net.state_dict(), "optimizer": opt.state_dict(),
+                                    "scheduler": sched.state_dict(), "step": step,
+                                    "wall_seconds": wall, "config": repr(cfg)})
+        info = {"steps": step, "planned_steps": cfg.steps, "wall_seconds": round(wall, 1),
+                "world_size": world, "final": final, "recent_metrics": mean_recent(),
+                "data": [str(s.root) for s in sequences], "use_ba": cfg.settings.use_ba,
+                "init_weights": cfg.init_weights,
+                "train_config": repr(cfg)}
+        export_weights(net, out / "frontend_latest.safetensors", info)
+        if cfg.export:
+            export_weights(net, cfg.export, info)
+        (out / "progress.json").write_text(json.dumps(info, indent=1, default=str) + "\n")
+
+    bar = tqdm(total=cfg.steps, initial=step, disable=rank != 0, desc="pretrain",
+               dynamic_ncols=True)
+    t_start = time.time() - wall
+    net.train()
+    while step < cfg.steps:
+        if cfg.max_minutes is not None and (time.time() - t_start) > 60 * cfg.max_minutes:
+            break
+        t0 = time.time()
+        for attempt in range(8):  # every rank must step: retry clips without usable edges
+            idx = (step * world + rank) * 8 + attempt
+            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + idx)
+            try:
+                loss, metrics = model(ds[idx], gen)
+                break
+            except (ValueError, FloatingPointError):
+                continue
+        else:
+            raise RuntimeError("8 clips in a row without usable edges or finite loss")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+        if torch.isfinite(gnorm):  # same on every rank: gradients are all-reduced
+            opt.step()
+        else:
+            skipped += 1
+        sched.step()
+        step += 1
+        metrics["skipped_steps"] = float(skipped)
+        wall = time.time() - t_start
+        metrics["grad_norm"] = float(gnorm)
+        metrics["lr"] = sched.get_last_lr()[0]
+        metrics["step_seconds"] = time.time() - t0
+        history.append(metrics)
+        for k, v in metrics.items():
+            running[k] = v if k not in running else 0.95 * running[k] + 0.05 * v
+        if writer is not None and step % cfg.log_every == 0:
+            for k, v in metrics.items():
+                writer.add_scalar(f"train/{k}", v, step)
+        bar.update(1)
+        bar.set_postfix(epe0=f"{running['epe_init']:.2f}", epe=f"{running['epe_pred']:.2f}",
+                        loss=f"{running['loss']:.2f}")
+        if step % cfg.checkpoint_every == 0:
+            write_state(final=False)
+    write_state(final=step >= cfg.steps)
+    bar.close()
+    if writer is not None:
+        writer.close()
+    return mean_recent()

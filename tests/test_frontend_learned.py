@@ -1,0 +1,96 @@
+"""Learned front end on a window: pixel scaling, feature cache, eval script end to end."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_learning_flow_data import write_plane_sequence
+
+from avio.frontend.edges import PatchSet
+from avio.frontend.learned import LearnedFrontend
+from avio.learning.checkpoint import export_weights
+from avio.learning.frontend_net import FrontendConfig, FrontendNet
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = FrontendConfig("tiny", 64, 48, 8, 16, 24, 32, 4, 100)
+
+
+def test_zero_flow_net_returns_the_start_at_full_resolution() -> None:
+    torch.manual_seed(0)
+    fe = LearnedFrontend(net=FrontendNet(TINY), iterations=2)
+    rng = np.random.default_rng(0)
+    for f in (10, 11):
+        fe.add_frame(f, rng.integers(0, 255, (96, 128), dtype=np.uint8))  # 2x the input size
+    uv = fe.select_patches(10, 5, torch.Generator().manual_seed(1))
+    assert uv.shape == (5, 2)
+    assert bool((uv[:, 0] < 128).all() and (uv[:, 1] < 96).all())
+    torch.testing.assert_close(uv % 8, torch.zeros_like(uv))  # feature grid = 8 full-res px
+    patches = PatchSet(torch.full((5,), 10), uv, torch.full((5,), 0.3))
+    init = uv + 3.5
+    edges = fe.predict(patches, torch.arange(5), torch.full((5,), 11), init)
+    torch.testing.assert_close(edges.target_uv, init)  # zero-initialised flow head
+    assert bool(((edges.confidence > 0) & (edges.confidence < 1)).all())
+    with pytest.raises(ValueError, match="differs"):
+        fe.add_frame(12, np.zeros((48, 64), np.uint8))
+    fe.remove_frame(11)
+    with pytest.raises(KeyError):
+        fe.predict(patches, torch.arange(5), torch.full((5,), 11), init)
+
+
+def test_delta_is_scaled_to_full_resolution() -> None:
+    torch.manual_seed(1)
+    net = FrontendNet(TINY)
+    with torch.no_grad():
+        net.update.delta[1].bias.copy_(torch.tensor([1.0, -0.5]))  # constant feature-px flow
+    fe = LearnedFrontend(net=net)
+    img = np.random.default_rng(1).integers(0, 255, (96, 128), dtype=np.uint8)
+    fe.add_frame(0, img)
+    fe.add_frame(1, img)
+    patches = PatchSet(torch.zeros(3, dtype=torch.long), torch.tensor([[40.0, 40.0]] * 3),
+                       torch.ones(3))
+    init = torch.tensor([[30.0, 20.0], [50.0, 60.0], [70.0, 30.0]])
+    edges = fe.predict(patches, torch.arange(3), torch.ones(3, dtype=torch.long), init)
+    torch.testing.assert_close(edges.target_uv - init, torch.tensor([[8.0, -4.0]] * 3))
+
+
+def test_eval_script_reports_both_frontends(tmp_path: Path) -> None:
+    write_plane_sequence(tmp_path / "data" / "s", n_frames=6, seed=7, width=192, height=128)
+    cfg = FrontendConfig("tiny", 192, 128, 8, 16, 24, 32, 12, 500)
+    export_weights(FrontendNet(cfg), tmp_path / "w.safetensors", {"steps": 1})
+    out = tmp_path / "eval.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "eval_frontend.py"), "--data",
+           str(tmp_path / "data"), "--json", str(out), "--frontend", "both", "--weights",
+           str(tmp_path / "w.safetensors"), "--clips", "2", "--clip-len", "3", "--patches", "12"]
+    res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads(out.read_text())["results"]
+    for name in ("learned", "klt"):
+        m = r[name]
+        assert m["edges"] > 20 and 0 <= m["within_1px_ratio"] <= 1
+        assert m["median_epe_initial_px"] > 0.5
+    # the untrained net predicts zero flow: its error is the initial error
+    assert r["learned"]["median_epe_predicted_px"] == pytest.approx(
+        r["learned"]["median_epe_initial_px"], rel=1e-5)
+    assert r["klt"]["median_epe_predicted_px"] < 0.5 * r["klt"]["median_epe_initial_px"]
+
+
+def test_shipped_weights_halve_the_error_on_an_unseen_scene(tmp_path: Path) -> None:
+    """The shipped predictor on a textured plane (a scene type never used in training)."""
+    from avio.frontend.evaluate import EvalProtocol, evaluate
+    from avio.learning.checkpoint import default_weights_path
+    from avio.learning.flow_data import find_sequences
+
+    if not default_weights_path().is_file():
+        pytest.skip("shipped weights not exported yet")
+    write_plane_sequence(tmp_path / "s", n_frames=6, seed=11, width=376, height=240)
+    m = evaluate(LearnedFrontend(), find_sequences(tmp_path),
+                 EvalProtocol(clips_per_sequence=2, clip_len=3, patches=24, seed=5))
+    assert m["edges"] > 100
+    assert m["median_epe_predicted_px"] < 0.5 * m["median_epe_initial_px"]
+    assert m["confidence_error_spearman"] < -0.2
