@@ -19,14 +19,15 @@ def test_correlation_matches_brute_force() -> None:
     fmap = torch.randn(3, 8, 24, 32, generator=g, dtype=torch.float64)
     pyr = feature_pyramid(fmap, 2)
     gmap = torch.randn(4, 8, 9, generator=g, dtype=torch.float64)
-    edge_patch = torch.tensor([0, 1, 2, 3, 0])
-    edge_dst = torch.tensor([1, 2, 0, 1, 2])
-    coords = torch.tensor([[10.3, 7.6], [15.0, 12.0], [5.5, 5.5], [20.2, 9.9], [12.7, 11.1]],
-                          dtype=torch.float64)
+    # inside, on the border, partly and wholly outside the map (zero padding)
+    edge_patch = torch.tensor([0, 1, 2, 3, 0, 1, 2, 3])
+    edge_dst = torch.tensor([1, 2, 0, 1, 2, 0, 1, 2])
+    coords = torch.tensor([[10.3, 7.6], [15.0, 12.0], [5.5, 5.5], [20.2, 9.9], [12.7, 11.1],
+                           [-2.3, 3.1], [31.5, 23.8], [-20.0, 40.0]], dtype=torch.float64)
     corr = correlation(gmap, pyr, edge_patch, edge_dst, coords, radius=3, patch_radius=1)
-    assert corr.shape == (5, 2 * 9 * 49)
+    assert corr.shape == (8, 2 * 9 * 49)
     offs, win = patch_offsets(1).double(), patch_offsets(3).double()
-    for e in range(5):
+    for e in range(8):
         k = 0
         for level in range(2):
             for p in range(9):
