@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
@@ -18,10 +18,17 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results should read like any other file
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+
+
+def atomic_write_with(path: str | Path, write: Callable[[str], object]) -> None:
+    """Call ``write(tmp_path)`` and move the result onto ``path`` only if it returns."""
+    with atomic_path(path) as tmp:
+        write(str(tmp))
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

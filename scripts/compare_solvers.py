@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import _bootstrap  # noqa: F401
@@ -39,6 +37,7 @@ from avio.backend.synthetic_windows import (
 )
 from avio.backend.window import load_window
 from avio.errors import AvioError, SolverError
+from avio.io_utils import atomic_write_text
 
 
 def _windows(args: argparse.Namespace, config: SolveConfig):
@@ -109,11 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["gtsam_failed_windows"] = failed
     summary.update(mode=args.mode, dtype=args.dtype, preset=args.preset,
                    marginalized=bool(args.marginalized))
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.json.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(summary, fh, indent=2)
-    os.replace(tmp, args.json)
+    atomic_write_text(args.json, json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if not k.endswith("cost")}, indent=2))
     return 0
 

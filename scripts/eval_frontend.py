@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import _bootstrap  # noqa: F401
@@ -19,6 +17,7 @@ import torch
 from avio.frontend.evaluate import EvalProtocol, evaluate, protocol_dict
 from avio.frontend.klt import KltFrontend
 from avio.frontend.learned import LearnedFrontend
+from avio.io_utils import atomic_write_text
 from avio.learning.checkpoint import default_weights_path, read_metadata
 from avio.learning.flow_data import find_sequences
 from avio.learning.pretrain import Perturbation
@@ -58,12 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(out, indent=2)
     print(text)
     if a.json:
-        dst = Path(a.json)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=dst.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.replace(tmp, dst)
+        atomic_write_text(a.json, text + "\n")
     return 0
 
 

@@ -7,9 +7,7 @@
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -19,6 +17,7 @@ import torch
 from avio.errors import AvioError, ConfigError
 from avio.imu.evaluation import time_preintegration
 from avio.imu.params import ImuParams
+from avio.io_utils import atomic_write_text
 from avio.learning.imu_loss import evaluate_bias_models
 
 MODELS = ("zero", "constant", "learned", "learned_recursive", "oracle")
@@ -37,11 +36,7 @@ def _sequences(paths: list[str]) -> list[Path]:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,8 +10,6 @@ Saved as ``.npz`` (atomic write); loading a bad file raises ``DataError`` naming
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -19,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from avio.errors import DataError
+from avio.io_utils import atomic_path
 
 STATE_DIM = 15  # per keyframe: [rot 3, trans 3] (Pose3 tangent), vel 3, bias [acc 3, gyro 3]
 FORMAT_VERSION = 1
@@ -173,16 +172,8 @@ def save_window(window: Window, path: str | Path) -> None:
     if window.prior is not None:
         for f in fields(MarginalPrior):
             arrays[f"prior_{f.name}"] = getattr(window.prior, f.name)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def load_window(path: str | Path) -> Window:

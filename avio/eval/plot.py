@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 from evo.core import metrics
@@ -12,6 +10,7 @@ from matplotlib.figure import Figure
 
 from avio.eval.metrics import Align, associate_and_align
 from avio.eval.trajectory import Trajectory
+from avio.io_utils import atomic_write_with
 
 
 def plot_trajectory(
@@ -58,13 +57,5 @@ def plot_trajectory(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path_png.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path_png.parent, prefix=f".{path_png.stem}.", suffix=".png")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=110)
-        os.replace(tmp, path_png)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_with(path_png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     return path_png

@@ -6,8 +6,6 @@ text (not through a float), so a write-read round trip keeps every timestamp exa
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +14,7 @@ import numpy as np
 from avio.data.csv_io import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from avio.data.types import GroundTruth
 from avio.errors import DataError
+from avio.io_utils import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -75,15 +74,7 @@ def write_tum(path: str | Path, t_ns: np.ndarray, p: np.ndarray, R: np.ndarray) 
     ):
         vals = " ".join(f"{v:.9f}" for v in (*pi, qi[1], qi[2], qi[3], qi[0]))
         lines.append(f"{_format_time(ti)} {vals}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 

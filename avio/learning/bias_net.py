@@ -11,8 +11,6 @@ network predicts the random-walk mean, b_hat_k = b_{k-1}.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from torch import nn
 
 from avio.data.types import ImuSamples
 from avio.errors import WeightsError
+from avio.io_utils import atomic_write_with
 
 META_FORMAT = "avio.bias_net/1"
 
@@ -138,9 +137,9 @@ class BiasNet(nn.Module):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        _atomic(path, lambda tmp: save_file(tensors, tmp))
+        atomic_write_with(path, lambda tmp: save_file(tensors, tmp))
         meta = json.dumps(self.meta(), indent=2)
-        _atomic(_meta_path(path), lambda tmp: Path(tmp).write_text(meta))
+        atomic_write_with(_meta_path(path), lambda tmp: Path(tmp).write_text(meta))
 
     @staticmethod
     def load(path: str | Path) -> BiasNet:
@@ -185,13 +184,3 @@ def _meta_path(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
-def _atomic(path: Path, write) -> None:  # noqa: ANN001 - callable(tmp_path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -9,8 +9,6 @@ network config and training facts, plus a readable ``.json`` copy of that metada
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -19,28 +17,15 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
 from avio.errors import WeightsError
+from avio.io_utils import atomic_write_with
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
 
 FORMAT = "avio-frontend-v1"
 
 
-def _atomic(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
     """Write a resumable training state atomically."""
-    _atomic(Path(path), lambda tmp: torch.save(state, tmp))
+    atomic_write_with(Path(path), lambda tmp: torch.save(state, tmp))
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -60,9 +45,9 @@ def export_weights(net: FrontendNet, path: str | Path, info: dict[str, Any]) -> 
     meta = {"format": FORMAT, "config": net.config.to_dict(), **info}
     tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
     header = {"avio": json.dumps(meta, sort_keys=True)}
-    _atomic(path, lambda tmp: save_file(tensors, tmp, metadata=header))
+    atomic_write_with(path, lambda tmp: save_file(tensors, tmp, metadata=header))
     text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
-    _atomic(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(text))
+    atomic_write_with(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(text))
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
