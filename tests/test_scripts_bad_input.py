@@ -1,0 +1,29 @@
+"""Every entry point answers a missing input with one clear line and exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("argv", [
+    ["run_sequence.py", "--data", "{bad}"],
+    ["inspect_sequence.py", "{bad}", "--json"],
+    ["imu_eval.py", "--data", "{bad}", "--json", "{tmp}/x.json"],
+    ["compare_solvers.py", "--data", "{bad}", "--json", "{tmp}/x.json"],
+    ["eval_frontend.py", "--data", "{bad}"],
+    ["pretrain.py", "--data", "{bad}", "--out", "{tmp}/run"],
+])
+def test_missing_input_is_a_clear_error(tmp_path: Path, argv: list[str]) -> None:
+    bad = tmp_path / "no_such_sequence"
+    args = [a.format(bad=bad, tmp=tmp_path) for a in argv]
+    p = subprocess.run([sys.executable, f"scripts/{args[0]}", *args[1:]], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    assert str(bad) in p.stderr
