@@ -61,16 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _main_or_error() -> int:
-    """``main`` with avio's input errors printed as one line (exit 2), not a traceback."""
-    from avio.errors import AvioError
-
-    try:
-        return main()
-    except AvioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-
-
 if __name__ == "__main__":
-    sys.exit(_main_or_error())
+    from avio.cli import run_main
+
+    sys.exit(run_main(main))
