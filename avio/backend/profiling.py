@@ -23,6 +23,7 @@ from avio.backend import gtsam_window as gw
 from avio.backend.problem import MODES, SolveConfig
 from avio.backend.synthetic_windows import PRESETS, make_synthetic_window
 from avio.backend.torch_ba import TorchWindow, preintegrate_window, window_gauss_newton
+from avio.timing import sample_times
 
 
 @dataclass
@@ -35,16 +36,8 @@ class Timing:
 
 def time_call(fn: Callable[[], object], repeats: int) -> Timing:
     """Run ``fn`` ``repeats`` times (after one warm-up call); the minimum wall and CPU times."""
-    if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
-    fn()
-    wall, cpu = [], []
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    return Timing(1e3 * min(wall), 1e3 * min(cpu))
+    wall, cpu = sample_times(fn, repeats)
+    return Timing(min(wall), min(cpu))
 
 
 def _torch_step(window, config: SolveConfig, repeats: int) -> tuple[Timing, Timing]:  # noqa: ANN001

@@ -9,24 +9,18 @@ from __future__ import annotations
 import shutil
 import statistics
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from avio.timing import sample_times
+
 
 def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
     """Median wall and CPU milliseconds of ``fn()`` over ``repeats`` calls after a warm-up."""
-    for _ in range(warmup):
-        fn()
-    wall, cpu = [], []
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append((time.perf_counter() - w0) * 1e3)
-        cpu.append((time.process_time() - c0) * 1e3)
+    wall, cpu = sample_times(fn, repeats, warmup)
     return {"wall_ms_median": statistics.median(wall), "cpu_ms_median": statistics.median(cpu),
             "repeats": repeats}
 
