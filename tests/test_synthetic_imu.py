@@ -16,9 +16,9 @@ from avio.data.synthetic.imu_synth import synthesize_imu
 from avio.data.synthetic.motion import random_trajectory
 from avio.data.synthetic.presets import PRESETS, get_preset
 from avio.data.synthetic.scene import build_scene
-from avio.data.synthetic.trajectory import so3_exp, so3_right_jacobian
 from avio.data.types import ImuNoise
 from avio.geometry import so3 as so3_torch
+from avio.geometry.so3_np import so3_exp, so3_right_jacobian
 
 SMALL = {"width": 64, "height": 40, "texture_size": 64, "texture_set": "brick,grass"}
 

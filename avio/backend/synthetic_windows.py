@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from avio.backend.window import ImuConfig, Window
+from avio.geometry.so3_np import so3_exp, so3_log
 
 EUROC_T_BC = np.array([
     [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975],
@@ -41,34 +42,6 @@ PRESETS = {
     "cpu": WindowPreset(10, 48, 8),
     "tiny": WindowPreset(4, 6, 3),
 }
-
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    x, y, z = w[..., 0], w[..., 1], w[..., 2]
-    o = np.zeros_like(x)
-    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1),
-                     np.stack([-y, x, o], -1)], -2)
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, batched (..., 3) -> (..., 3, 3)."""
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    W = _hat(w)
-    small = th < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5, (1 - np.cos(ths)) / ths**2)
-    return np.eye(3) + a * W + b * (W @ W)
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Inverse of ``so3_exp`` for angles below pi (batched)."""
-    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
-    th = np.arccos(cos)
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                  R[..., 1, 0] - R[..., 0, 1]], -1)
-    s = np.where(th < 1e-8, 0.5, th / (2 * np.sin(np.maximum(th, 1e-8))))
-    return s[..., None] * v
 
 
 class SmoothTrajectory:

@@ -13,43 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from avio.geometry.so3_np import so3_exp, so3_right_jacobian
+
 # Hover attitude: body x along world up, body z (EuRoC camera optical axis) along world x.
 HOVER_B = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
-
-
-def hat(w: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) skew matrices."""
-    out = np.zeros(w.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
-    return out
-
-
-def _coeffs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """sin(t)/t, (1-cos t)/t^2, (t-sin t)/t^3 of the angle t=|w|, with Taylor series near 0."""
-    th2 = np.sum(w * w, axis=-1)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    safe = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
-    return a, b, c
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, batched: (..., 3) -> (..., 3, 3)."""
-    a, b, _ = _coeffs(w)
-    W = hat(w)
-    return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
-
-
-def so3_right_jacobian(w: np.ndarray) -> np.ndarray:
-    """Right Jacobian Jr(w) (GTSAM's ExpmapDerivative): Exp(w + dw) ~ Exp(w) Exp(Jr dw)."""
-    _, b, c = _coeffs(w)
-    W = hat(w)
-    return np.eye(3) - b[..., None, None] * W + c[..., None, None] * (W @ W)
 
 
 def rot_z(yaw: np.ndarray) -> np.ndarray:
