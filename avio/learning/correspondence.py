@@ -10,16 +10,19 @@ not depend on earlier calls (the Adaptive-VIO change).
 
 Correlation detail: the 3x3 patch is moved as a rigid block (its target footprint is the
 reprojected centre plus integer offsets), so all correlations of one edge and level read one
-9x9 grid. At the coarse level the footprint is one coarse pixel per patch pixel.
+9x9 grid. At the coarse level the footprint is one coarse pixel per patch pixel. Inference
+(no autograd) runs the same function in C++ (``cpp_factors/include/avio_cpp/correlation.hpp``).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
+from avio.errors import AvioError, ConfigError
 from avio.learning.patchify import patch_offsets
 
 
@@ -31,14 +34,58 @@ def feature_pyramid(fmap: torch.Tensor, levels: int) -> list[torch.Tensor]:
     return out
 
 
+BACKENDS = ("auto", "torch", "cpp")
+
+
 def correlation(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: torch.Tensor,
                 edge_dst: torch.Tensor, coords: torch.Tensor, radius: int = 3,
-                patch_radius: int = 1) -> torch.Tensor:
+                patch_radius: int = 1, backend: str = "auto") -> torch.Tensor:
     """Correlation features (E, levels * K * (2*radius+1)^2) for every edge.
 
     ``gmap`` (P,C,K) are the patches' matching features (K = (2*patch_radius+1)^2), ``coords``
     (E,2) the current reprojection of each patch centre into frame ``edge_dst`` in level-0
-    feature pixels. Bilinear interpolation commutes with the dot product, so features are read
+    feature pixels. ``backend="auto"`` runs the C++ kernel ``avio._cpp.correlation`` (same
+    numbers, ~10x faster on 1 thread) when no gradient is needed and all inputs are float32 on
+    the CPU, else the differentiable torch code; ``"torch"`` / ``"cpp"`` force one (tests).
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"correlation backend {backend!r}; choose from {list(BACKENDS)}")
+    tensors = [gmap, coords, *pyramid]
+    fast = all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    if backend == "cpp" and (needs_grad or not fast):
+        raise ConfigError("correlation backend 'cpp' needs float32 CPU inputs and no autograd")
+    if backend == "cpp" or (backend == "auto" and fast and not needs_grad):
+        return _correlation_cpp(gmap, pyramid, edge_patch, edge_dst, coords, radius,
+                                patch_radius)
+    return _correlation_torch(gmap, pyramid, edge_patch, edge_dst, coords, radius, patch_radius)
+
+
+def _correlation_cpp(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: torch.Tensor,
+                     edge_dst: torch.Tensor, coords: torch.Tensor, radius: int,
+                     patch_radius: int) -> torch.Tensor:
+    """The C++ kernel on zero-copy numpy views; as many threads as torch uses."""
+    from avio import _cpp
+
+    if not hasattr(_cpp, "correlation"):
+        raise AvioError(f"{_cpp.__file__} has no correlation kernel: rebuild avio._cpp")
+
+    def arr(t: torch.Tensor, dtype: torch.dtype) -> np.ndarray:
+        return t.detach().to(dtype).contiguous().numpy()
+
+    out = _cpp.correlation(arr(gmap, torch.float32), [arr(f, torch.float32) for f in pyramid],
+                           arr(edge_patch, torch.int64), arr(edge_dst, torch.int64),
+                           arr(coords, torch.float32), radius, patch_radius,
+                           torch.get_num_threads())
+    return torch.from_numpy(out)
+
+
+def _correlation_torch(gmap: torch.Tensor, pyramid: list[torch.Tensor],
+                       edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor,
+                       radius: int = 3, patch_radius: int = 1) -> torch.Tensor:
+    """The reference (differentiable) correlation; see :func:`correlation`.
+
+    Bilinear interpolation commutes with the dot product, so features are read
     at integer positions only (per edge one (2*span+2)^2 window, gathered as contiguous row
     segments of a zero-padded channels-last map) and the dot products are interpolated
     afterwards: the same numbers as sampling bilinearly first (zero outside the map), 1.7x
@@ -77,7 +124,7 @@ def correlation(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: tor
         bottom = torch.lerp(dots[..., 1:, :-1], dots[..., 1:, 1:], ax)
         grid = torch.lerp(top, bottom, ay).reshape(n_edges, k, side * side)
         feats.append(grid.gather(2, sel.view(1, k, -1).expand(n_edges, k, -1))
-                     .reshape(n_edges, -1))
+                     .reshape(n_edges, k * win.shape[0]))  # explicit size: E may be 0
     return torch.cat(feats, -1) / math.sqrt(c)
 
 

@@ -6,4 +6,5 @@ PYBIND11_MODULE(_cpp, m) {
   register_camera(m);
   register_bias_prior(m);
   register_reprojection(m);
+  register_correlation(m);
 }

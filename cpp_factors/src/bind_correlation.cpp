@@ -1,0 +1,75 @@
+// Binding of the correlation kernel of the learned front end (inference path, no autograd).
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "avio_cpp/correlation.hpp"
+#include "bindings.hpp"
+
+namespace py = pybind11;
+
+namespace {
+
+using FArr = py::array_t<float, py::array::c_style | py::array::forcecast>;
+using IArr = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
+
+[[noreturn]] void bad(const std::string& what) {
+  throw std::invalid_argument("correlation: " + what);
+}
+
+FArr correlation(const FArr& gmap, const std::vector<FArr>& pyramid, const IArr& edge_patch,
+                 const IArr& edge_dst, const FArr& coords, int radius, int patch_radius,
+                 int n_threads, bool simd) {
+  if (gmap.ndim() != 3) bad("gmap must be (P, C, K)");
+  const int64_t K = int64_t(2 * patch_radius + 1) * (2 * patch_radius + 1);
+  if (radius < 0 || patch_radius < 0) bad("radius and patch_radius must be >= 0");
+  if (gmap.shape(2) != K) bad("gmap's last dimension is not (2 patch_radius + 1)^2");
+  if (edge_patch.ndim() != 1 || edge_dst.ndim() != 1 ||
+      edge_dst.shape(0) != edge_patch.shape(0)) {
+    bad("edge_patch and edge_dst must be (E,)");
+  }
+  const int64_t E = edge_patch.shape(0);
+  if (coords.ndim() != 2 || coords.shape(0) != E || coords.shape(1) != 2) {
+    bad("coords must be (E, 2)");
+  }
+  avio::CorrelationInput in;
+  in.gmap = gmap.data();
+  in.patches = gmap.shape(0);
+  in.channels = gmap.shape(1);
+  for (const FArr& fl : pyramid) {
+    if (fl.ndim() != 4) bad("every pyramid level must be (F, C, h, w)");
+    in.levels.push_back({fl.data(), fl.shape(0), fl.shape(1), fl.shape(2), fl.shape(3)});
+  }
+  in.edge_patch = edge_patch.data();
+  in.edge_dst = edge_dst.data();
+  in.coords = coords.data();
+  in.edges = E;
+  in.radius = radius;
+  in.patch_radius = patch_radius;
+  avio::check_correlation_input(in);
+  const int64_t dim =
+      avio::correlation_dim(static_cast<int>(in.levels.size()), radius, patch_radius);
+  FArr out({E, dim});
+  float* o = out.mutable_data();
+  {
+    py::gil_scoped_release release;
+    avio::correlation(in, o, n_threads, simd);
+  }
+  return out;
+}
+
+}  // namespace
+
+void register_correlation(py::module_& m) {
+  m.def("correlation", &correlation, py::arg("gmap"), py::arg("pyramid"), py::arg("edge_patch"),
+        py::arg("edge_dst"), py::arg("coords"), py::arg("radius") = 3,
+        py::arg("patch_radius") = 1, py::arg("n_threads") = 1, py::arg("simd") = true,
+        "Correlation features (E, levels * K * (2 radius + 1)^2) of patch features gmap\n"
+        "(P, C, K) with an NCHW float32 pyramid around coords (E, 2) (level-0 feature pixels)\n"
+        "in frames edge_dst; the same numbers as avio.learning.correspondence's torch path.\n"
+        "simd=False forces the baseline instruction set (for tests).");
+}
