@@ -18,6 +18,8 @@ REPO = Path(__file__).resolve().parents[1]
     ["compare_solvers.py", "--data", "{bad}", "--json", "{tmp}/x.json"],
     ["eval_frontend.py", "--data", "{bad}"],
     ["pretrain.py", "--data", "{bad}", "--out", "{tmp}/run"],
+    ["eval_odometry.py", "--data", "{bad}", "--out", "{tmp}/tr"],
+    ["run_sequence.py", "--data", "{bad}", "--frontend", "klt"],
 ])
 def test_missing_input_is_a_clear_error(tmp_path: Path, argv: list[str]) -> None:
     bad = tmp_path / "no_such_sequence"

@@ -12,7 +12,7 @@ import copy
 from typing import Literal
 
 import numpy as np
-from evo.core import metrics, sync
+from evo.core import filters, geometry, metrics, sync
 from evo.core.trajectory import PoseTrajectory3D
 from evo.core.units import Unit
 
@@ -61,7 +61,10 @@ def associate_and_align(
     R_a, t_a, s = np.eye(3), np.zeros(3), 1.0
     if align != "none":
         est = copy.deepcopy(est)
-        R_a, t_a, s = est.align(ref, correct_scale=align == "sim3")
+        try:
+            R_a, t_a, s = est.align(ref, correct_scale=align == "sim3")
+        except geometry.GeometryException as exc:  # e.g. a (nearly) motionless estimate
+            raise EvaluationError(f"{align} alignment of {n} poses failed: {exc}") from None
     info = {"rotation": np.asarray(R_a).tolist(), "translation": np.asarray(t_a).tolist()}
     info.update(scale=float(s), n=int(n), align=align)
     return ref, est, info
@@ -118,6 +121,6 @@ def rpe(
     metric = metrics.RPE(relations[relation], delta=delta, delta_unit=units[delta_unit])
     try:
         metric.process_data((ref, est))
-    except metrics.MetricsException as exc:
+    except (metrics.MetricsException, filters.FilterException) as exc:
         raise EvaluationError(f"RPE over delta={delta} {delta_unit}: {exc}") from None
     return {**_stats(metric), **info, "pairs": int(len(metric.error))}

@@ -1,0 +1,241 @@
+"""Monocular visual odometry: front end (learned or KLT) + the torch visual-only window solver.
+
+Per frame (DPVO's loop, stateless predictor): predict the new pose with a damped
+constant-velocity model, add patches with the recent median inverse depth, link every patch to
+every other window frame, then ``updates`` times: reproject -> front end -> 2 Gauss-Newton
+iterations. The first ``init_frames`` frames are solved together ``init_updates`` times with
+only the first pose fixed and the scale normalised (median inverse depth 1); afterwards the two
+oldest window frames are fixed (gauge and monocular scale). Keyframing as DPVO: the frame two
+before the newest is dropped when the motion between its neighbours is small; with
+``max_keyframe_gap`` set, never so that more than that many frames separate two keyframes (the
+IMU constraint of DESIGN.md; visual-only tracking leaves it unbounded, because keyframes
+forced while the camera stands still leave the window without baseline and the scale drifts).
+The trajectory is scale-free: evaluate it with Sim(3) alignment.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from avio.backend.torch_ba import visual_gauss_newton
+from avio.errors import ConfigError
+from avio.frontend.edges import Frontend, PatchSet
+from avio.geometry import se3
+from avio.vio.patch_graph import PatchGraph
+from avio.vio.pose_history import PoseHistory
+
+
+@dataclass(frozen=True)
+class VoConfig:
+    """Tracking parameters (defaults sized for the ``cpu`` preset on 2 cores)."""
+
+    window: int = 10  # frames in the window (keyframes + the newest two)
+    patches_per_frame: int = 48
+    updates: int = 1  # front end + solver rounds per frame after initialisation
+    ba_iters: int = 2  # Gauss-Newton iterations per round (the paper's two)
+    init_frames: int = 6
+    init_updates: int = 8
+    keyframe_flow_frac: float = 0.02  # of the image width: below this motion, drop the frame
+    max_keyframe_gap: int | None = None  # VIO: 3 (DESIGN.md); visual only: unbounded
+    motion_damping: float = 0.5
+    damping: float = 1e-4
+    edge_margin_px: float = 8.0
+    robust: bool = True  # Huber-reweight the front end's corrections (IRLS)
+    robust_min_frac: float = 0.004  # Huber threshold floor, fraction of the image width
+    robust_mad_factor: float = 3.0  # Huber threshold = this x the robust spread of the flows
+    min_inv_depth: float = 1e-3
+    max_inv_depth: float = 50.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.window < 4:
+            raise ConfigError(f"window must hold at least 4 frames, got {self.window}")
+        if not 2 <= self.init_frames <= self.window:
+            raise ConfigError(f"init_frames must lie in [2, window], got {self.init_frames}")
+        if (self.max_keyframe_gap is not None and self.max_keyframe_gap < 2) or min(
+                self.patches_per_frame, self.updates) < 1:
+            raise ConfigError("max_keyframe_gap must be >= 2 (or None), patches_per_frame and "
+                              "updates >= 1")
+
+
+@dataclass
+class StepTimes:
+    """Accumulated wall time per stage (seconds) and counts."""
+
+    seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    frames: int = 0
+    edges: int = 0
+    rounds: int = 0
+
+    def add(self, stage: str, t0: float) -> float:
+        now = time.perf_counter()
+        self.seconds[stage] += now - t0
+        return now
+
+    def summary(self) -> dict:
+        """Milliseconds per frame for each stage, and totals."""
+        n = max(self.frames, 1)
+        out = {f"{k}_ms_per_frame": 1000 * v / n for k, v in self.seconds.items()}
+        total = sum(self.seconds.values())
+        out.update(frames=self.frames, total_s=total, fps=self.frames / total if total else None,
+                   mean_edges_per_round=self.edges / max(self.rounds, 1))
+        return out
+
+
+class VisualOdometry:
+    """Feeds undistorted frames through a :class:`Frontend` and the visual window solver."""
+
+    def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
+                 image_size: tuple[int, int], config: VoConfig | None = None) -> None:
+        self.frontend = frontend
+        self.cfg = config or VoConfig()
+        self.K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))
+        self.T_bc = torch.as_tensor(np.asarray(T_bc, dtype=np.float64))
+        self.size = (int(image_size[0]), int(image_size[1]))
+        self.graph = PatchGraph()
+        self.history = PoseHistory()
+        self.gen = torch.Generator().manual_seed(self.cfg.seed)
+        self.n_seen = 0
+        self.initialized = False
+        self.last_keyframe_gap_ok = True
+        self.times = StepTimes()
+        self.prev_motion: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    # ----------------------------------------------------------------------------- tracking
+    def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
+        """Process one undistorted grey frame (H,W) uint8 at the calibrated size."""
+        h, w = image.shape[:2]
+        if (w, h) != self.size:
+            raise ValueError(f"frame {frame_id}: size {(w, h)} differs from the calibration "
+                             f"{self.size}")
+        t0 = time.perf_counter()
+        self.frontend.add_frame(frame_id, image)
+        t0 = self.times.add("encode", t0)
+        R, t = self._predict_pose()
+        self.graph.add_frame(frame_id, t_ns, R, t)
+        uv = self.frontend.select_patches(frame_id, self.cfg.patches_per_frame, self.gen)
+        d = torch.full((uv.shape[0],), self._recent_inv_depth(), dtype=torch.float64)
+        self.graph.add_patches(frame_id, uv.double(), d)
+        t0 = self.times.add("patches", t0)
+        self.n_seen += 1
+        if not self.initialized:
+            if len(self.graph) >= self.cfg.init_frames:
+                for _ in range(self.cfg.init_updates):
+                    self._round(n_fixed=1)
+                    self._normalize_scale()
+                self.initialized = True
+        else:
+            for _ in range(self.cfg.updates):
+                self._round(n_fixed=2)
+            self._keyframe_step()
+        t0 = time.perf_counter()
+        while len(self.graph) > self.cfg.window:
+            self._retire_oldest()
+        self.times.add("bookkeeping", t0)
+        self.times.frames += 1
+
+    def _predict_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Damped constant velocity in the body frame; identity before two frames exist."""
+        g = self.graph
+        if len(g) == 0:
+            return torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+        if len(g) == 1 or not self.initialized:
+            return g.R[-1].clone(), g.t[-1].clone()
+        dR, dt = se3.between(g.R[-2], g.t[-2], g.R[-1], g.t[-1])
+        xi = self.cfg.motion_damping * se3.logmap(dR, dt)
+        mR, mt = se3.expmap(xi)
+        return se3.compose(g.R[-1], g.t[-1], mR, mt)
+
+    def _recent_inv_depth(self) -> float:
+        """Median inverse depth of the last three frames' patches (1 before any)."""
+        g = self.graph
+        if g.n_patches == 0:
+            return 1.0
+        recent = g.patches_of(g.frame_ids[-4:-1]) if len(g) > 1 else torch.arange(g.n_patches)
+        if recent.numel() == 0:
+            recent = torch.arange(g.n_patches)
+        return float(g.inv_depth[recent].median())
+
+    def _round(self, n_fixed: int) -> None:
+        """One front-end call on all edges, then ``ba_iters`` Gauss-Newton iterations."""
+        g, cfg = self.graph, self.cfg
+        t0 = time.perf_counter()
+        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px)
+        t0 = self.times.add("edges", t0)
+        if len(edges) == 0:
+            return
+        patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
+        pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
+        t0 = self.times.add("frontend", t0)
+        weight = pred.confidence.double()
+        if cfg.robust:
+            weight = weight * self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
+        R, t, d = visual_gauss_newton(
+            g.R, g.t, g.inv_depth, g.patch_uv, g.patch_local_frame(), edges.patch,
+            edges.dst_local, pred.target_uv.double(), weight, self.K,
+            self.T_bc, n_fixed=min(n_fixed, len(g) - 1), iters=cfg.ba_iters,
+            damping=cfg.damping, image_size=self.size)
+        ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
+        if ok:
+            g.R, g.t = R, t
+            g.inv_depth = d.clamp(cfg.min_inv_depth, cfg.max_inv_depth)
+        self.times.add("solver", t0)
+        self.times.edges += len(edges)
+        self.times.rounds += 1
+
+    def _robust_weight(self, flow: torch.Tensor) -> torch.Tensor:
+        """Huber weights (E,) of the proposed corrections: the threshold follows the bulk of the
+        flows (MAD scale) with a floor, so mismatches far from the consensus lose influence
+        while the initial, legitimately large corrections keep theirs."""
+        r = flow.norm(dim=-1)
+        spread = 1.4826 * float(r.median()) if r.numel() else 0.0
+        k = max(self.cfg.robust_min_frac * self.size[0], self.cfg.robust_mad_factor * spread)
+        return torch.clamp(k / r.clamp_min(1e-12), max=1.0)
+
+    def _normalize_scale(self) -> None:
+        """Fix the monocular scale during initialisation: median inverse depth 1, frame 0 kept."""
+        g = self.graph
+        s = float(g.inv_depth.median())
+        if s > 0 and np.isfinite(s):
+            t_ref = g.t[0].clone()
+            g.t = (g.t - t_ref) * s + t_ref
+            g.inv_depth = g.inv_depth / s
+
+    def _keyframe_step(self) -> None:
+        """Drop the frame two before the newest when its neighbours barely moved apart."""
+        g = self.graph
+        k = len(g) - 3
+        if k < 2:
+            return
+        ts = g.frame_ids
+        gap = self.cfg.max_keyframe_gap
+        if gap is not None and ts[k + 1] - ts[k - 1] > gap:
+            return
+        flow = 0.5 * (g.mean_flow(k - 1, k + 1, self.K, self.T_bc)
+                      + g.mean_flow(k + 1, k - 1, self.K, self.T_bc))
+        if flow < self.cfg.keyframe_flow_frac * self.size[0]:
+            fid = ts[k]
+            self.history.set_relative(fid, g.t_ns[k], ts[k - 1], g.R[k - 1], g.t[k - 1],
+                                      g.R[k], g.t[k])
+            g.remove_frame(fid)
+            self.frontend.remove_frame(fid)
+
+    def _retire_oldest(self) -> None:
+        g = self.graph
+        fid = g.frame_ids[0]
+        self.history.set_absolute(fid, g.t_ns[0], g.R[0], g.t[0])
+        g.remove_frame(fid)
+        self.frontend.remove_frame(fid)
+
+    # ------------------------------------------------------------------------------ output
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_ns, p_wb, R_wb) of every frame seen so far (the window's current estimates)."""
+        g = self.graph
+        window = {fid: (g.R[k], g.t[k]) for k, fid in enumerate(g.frame_ids)}
+        times = dict(zip(g.frame_ids, g.t_ns, strict=True))
+        return self.history.trajectory(window, times)

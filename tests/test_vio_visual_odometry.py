@@ -1,0 +1,115 @@
+"""The visual odometry loop end to end on a rendered sequence, with exact and real front ends."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from avio.data import open_sequence
+from avio.data.synthetic import generate_sequence
+from avio.errors import ConfigError, GroundTruthError
+from avio.eval.trajectory import read_tum
+from avio.frontend.oracle import OracleFrontend
+from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
+from avio.vio.visual_odometry import VisualOdometry, VoConfig
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """4 s of the EuRoC-like room at 376x240 (0.78 m path), rendered once for this module."""
+    out = tmp_path_factory.mktemp("vo") / "room"
+    generate_sequence(out, "euroc_like", 4.0, seed=21, progress=False, width=376, height=240)
+    return out
+
+
+def test_exact_matches_give_millimetre_trajectory(room: Path) -> None:
+    torch.manual_seed(0)
+    with open_sequence(room) as seq:
+        result = run_visual_odometry(seq, OracleFrontend(seq), VoConfig(), progress=False)
+        ev = evaluate_run(result, seq)
+    assert result["frames"] == 80 and len(result["t_ns"]) == 80
+    assert np.all(np.diff(result["t_ns"]) > 0)
+    sim3 = ev["ate_sim3"]
+    assert sim3["n"] == 80
+    assert sim3["rmse"] < 0.003, sim3  # over a 0.78 m path
+    # monocular: the scale is arbitrary (normalised at initialisation), so SE(3) is far worse
+    assert ev["ate_se3"]["rmse"] > 5 * sim3["rmse"]
+
+
+def test_keyframes_are_dropped_but_every_frame_gets_a_pose(room: Path) -> None:
+    with open_sequence(room) as seq:
+        cfg = VoConfig(window=6, init_frames=4, keyframe_flow_frac=0.5, max_keyframe_gap=3)
+        vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc,
+                            (seq.camera.width, seq.camera.height), cfg)
+        for i in range(30):
+            vo.track(i, int(seq.frame_times_ns[i]), seq.frame(i).image)
+        ids = vo.graph.frame_ids
+        gaps = np.diff(ids)
+        # a huge flow threshold drops every droppable frame, but never more than 3 apart
+        assert len(ids) == 6 and gaps.max() <= cfg.max_keyframe_gap
+        assert len(vo.history.relative) > 5
+        t_ns, p, _ = vo.trajectory()
+        assert len(t_ns) == 30 and np.isfinite(p).all()
+
+
+def test_trajectory_file_round_trip(room: Path, tmp_path: Path) -> None:
+    with open_sequence(room, stop=12) as seq:
+        result = run_visual_odometry(seq, OracleFrontend(seq), VoConfig(init_frames=4),
+                                     progress=False)
+    out = save_trajectory(result, tmp_path / "traj.txt")
+    back = read_tum(out)
+    assert np.array_equal(back.t_ns, result["t_ns"])
+    assert np.allclose(back.p_wb, result["p_wb"], atol=1e-9)
+
+
+def test_bad_inputs_are_reported(room: Path) -> None:
+    with pytest.raises(ConfigError, match="window"):
+        VoConfig(window=2)
+    with pytest.raises(ConfigError, match="init_frames"):
+        VoConfig(init_frames=20)
+    with pytest.raises(ConfigError, match="unknown front end"):
+        make_frontend("sift")
+    with open_sequence(room) as seq:
+        vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc, (640, 480))
+        with pytest.raises(ValueError, match="differs from the calibration"):
+            vo.track(0, int(seq.frame_times_ns[0]), seq.frame(0).image)
+
+
+def test_oracle_needs_depth(mh01: Path) -> None:
+    with open_sequence(mh01, stop=5) as seq, pytest.raises(GroundTruthError, match="depth"):
+        OracleFrontend(seq)
+
+
+@pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.08)])
+def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -> None:
+    """Measured 0.006 m (learned, shipped weights) and 0.037 m (KLT) Sim(3) ATE, 0.78 m path."""
+    torch.set_num_threads(1)
+    with open_sequence(room) as seq:
+        result = run_visual_odometry(seq, make_frontend(name), VoConfig(), progress=False)
+        ev = evaluate_run(result, seq)
+    assert np.isfinite(result["p_wb"]).all()
+    assert ev["ate_sim3"]["rmse"] < bound_m, ev["ate_sim3"]
+    assert result["timing"]["mean_edges_per_round"] > 1000
+
+
+def test_robust_weights_follow_the_consensus() -> None:
+    vo = VisualOdometry(make_frontend("klt"), np.array([200.0, 200.0, 160.0, 120.0]),
+                        np.eye(4), (320, 240))
+    flow = torch.zeros(100, 2, dtype=torch.float64)
+    flow[:, 0] = 0.5
+    flow[:5, 0] = 40.0  # five gross mismatches
+    w = vo._robust_weight(flow)
+    k = 3 * 1.4826 * 0.5  # 3 x the robust spread of the bulk (above the 1.28 px floor)
+    assert torch.allclose(w[5:], torch.ones(95, dtype=torch.float64))
+    assert torch.allclose(w[:5], torch.full((5,), k / 40.0, dtype=torch.float64))
+    flow[:, 0] = 10.0  # large but consistent corrections (start-up) keep full weight
+    flow[:5, 0] = 200.0
+    w = vo._robust_weight(flow)
+    assert bool((w[5:] == 1).all()) and float(w[0]) == pytest.approx(3 * 1.4826 * 10 / 200)
+    flow[:] = 0.1  # all tiny: the floor (0.4 % of the width) keeps everything at weight 1
+    flow[0, 0] = 2.56
+    w = vo._robust_weight(flow)
+    assert float(w[0]) == pytest.approx(0.004 * 320 / float(flow[0].norm())) and w[1] == 1
