@@ -50,10 +50,10 @@ def test_run_sequence_writes_trajectory_summary_and_plot(short_seq: Path, tmp_pa
 def test_eval_odometry_table(short_seq: Path, tmp_path: Path) -> None:
     js = tmp_path / "table.json"
     p = _run(["scripts/eval_odometry.py", "--data", str(short_seq), "--frontend", "oracle",
-              "klt", "--start", "40", "--max-frames", "15", "--out", str(tmp_path / "tr"),
+              "klt", "--start", "40", "--max-frames", "25", "--out", str(tmp_path / "tr"),
               "--json", str(js), "--threads", "1"])
     assert p.returncode == 0, p.stderr
     rows = json.loads(js.read_text())["rows"]
     assert [r["frontend"] for r in rows] == ["oracle", "klt"]
-    assert rows[0]["ate_sim3_m"] < 0.005 and all(r["frames"] == 15 for r in rows)
+    assert rows[0]["ate_sim3_m"] < 0.01 and all(r["frames"] == 25 for r in rows)
     assert "| short | klt |" in p.stderr

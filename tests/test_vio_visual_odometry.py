@@ -25,7 +25,7 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_exact_matches_give_millimetre_trajectory(room: Path) -> None:
+def test_exact_matches_give_a_near_exact_trajectory(room: Path) -> None:
     torch.manual_seed(0)
     with open_sequence(room) as seq:
         result = run_visual_odometry(seq, OracleFrontend(seq), VoConfig(), progress=False)
@@ -34,7 +34,9 @@ def test_exact_matches_give_millimetre_trajectory(room: Path) -> None:
     assert np.all(np.diff(result["t_ns"]) > 0)
     sim3 = ev["ate_sim3"]
     assert sim3["n"] == 80
-    assert sim3["rmse"] < 0.003, sim3  # over a 0.78 m path
+    # measured 5.8 mm over the 0.78 m path: frames dropped while the motion probe saw less
+    # than 0.3 % of the width of flow keep the pose of their predecessor
+    assert sim3["rmse"] < 0.012, sim3
     # monocular: the scale is arbitrary (normalised at initialisation), so SE(3) is far worse
     assert ev["ate_se3"]["rmse"] > 5 * sim3["rmse"]
 
@@ -44,7 +46,7 @@ def test_keyframes_are_dropped_but_every_frame_gets_a_pose(room: Path) -> None:
         cfg = VoConfig(window=6, init_frames=4, keyframe_flow_frac=0.5, max_keyframe_gap=3)
         vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc,
                             (seq.camera.width, seq.camera.height), cfg)
-        for i in range(30):
+        for i in range(40, 70):  # the camera moves from frame ~40 on
             vo.track(i, int(seq.frame_times_ns[i]), seq.frame(i).image)
         ids = vo.graph.frame_ids
         gaps = np.diff(ids)
@@ -83,9 +85,9 @@ def test_oracle_needs_depth(mh01: Path) -> None:
         OracleFrontend(seq)
 
 
-@pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.08)])
+@pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.05)])
 def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -> None:
-    """Measured 0.006 m (learned, shipped weights) and 0.037 m (KLT) Sim(3) ATE, 0.78 m path."""
+    """Measured 0.013 m (learned, shipped weights) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path."""
     torch.set_num_threads(1)
     with open_sequence(room) as seq:
         result = run_visual_odometry(seq, make_frontend(name), VoConfig(), progress=False)
@@ -113,3 +115,21 @@ def test_robust_weights_follow_the_consensus() -> None:
     flow[0, 0] = 2.56
     w = vo._robust_weight(flow)
     assert float(w[0]) == pytest.approx(0.004 * 320 / float(flow[0].norm())) and w[1] == 1
+
+
+def test_initialisation_waits_for_motion(room: Path) -> None:
+    with open_sequence(room) as seq:
+        vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc,
+                            (seq.camera.width, seq.camera.height))
+        for i in range(30):  # the rendered camera stands still for the first ~2 s
+            vo.track(i, int(seq.frame_times_ns[i]), seq.frame(i).image)
+        assert not vo.initialized and len(vo.graph) == vo.cfg.init_frames - 1
+        assert vo.graph.frame_ids == list(range(vo.cfg.init_frames - 1))
+        for i in range(30, 70):
+            vo.track(i, int(seq.frame_times_ns[i]), seq.frame(i).image)
+        assert vo.initialized
+        t_ns, p, _ = vo.trajectory()
+        assert len(t_ns) == 70
+        n0 = vo.cfg.init_frames - 1
+        assert np.allclose(p[n0:30], p[n0 - 1], atol=1e-12)  # dropped: the kept frame's pose
+        assert np.allclose(p[:n0], p[0], atol=1e-6)  # the kept static frames, solved

@@ -3,8 +3,10 @@
 Per frame (DPVO's loop, stateless predictor): predict the new pose with a damped
 constant-velocity model, add patches with the recent median inverse depth, link every patch to
 every other window frame, then ``updates`` times: reproject -> front end -> 2 Gauss-Newton
-iterations. The first ``init_frames`` frames are solved together ``init_updates`` times with
-only the first pose fixed and the scale normalised (median inverse depth 1); afterwards the two
+iterations. Initialisation waits for motion (new frames are dropped while the median flow from the
+oldest frame stays below ``init_motion_frac`` of the width); then the first ``init_frames`` frames
+are solved together ``init_updates`` times with only the first pose fixed and the scale
+normalised (median inverse depth 1); afterwards the two
 oldest window frames are fixed (gauge and monocular scale). Keyframing as DPVO: the frame two
 before the newest is dropped when the motion between its neighbours is small; with
 ``max_keyframe_gap`` set, never so that more than that many frames separate two keyframes (the
@@ -40,6 +42,7 @@ class VoConfig:
     ba_iters: int = 2  # Gauss-Newton iterations per round (the paper's two)
     init_frames: int = 6
     init_updates: int = 8
+    init_motion_frac: float = 0.003  # of the width: median flow needed before initialising
     keyframe_flow_frac: float = 0.02  # of the image width: below this motion, drop the frame
     max_keyframe_gap: int | None = None  # VIO: 3 (DESIGN.md); visual only: unbounded
     motion_damping: float = 0.5
@@ -124,7 +127,9 @@ class VisualOdometry:
         t0 = self.times.add("patches", t0)
         self.n_seen += 1
         if not self.initialized:
-            if len(self.graph) >= self.cfg.init_frames:
+            if len(self.graph) >= self.cfg.init_frames and not self._moved():
+                self._drop_newest_while_static()
+            elif len(self.graph) >= self.cfg.init_frames:
                 for _ in range(self.cfg.init_updates):
                     self._round(n_fixed=1)
                     self._normalize_scale()
@@ -138,6 +143,34 @@ class VisualOdometry:
             self._retire_oldest()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
+
+    def _moved(self) -> bool:
+        """Motion probe before initialisation (DPVO): the median flow of the oldest frame's
+        patches into the newest frame, as matched by the front end from where they were."""
+        g = self.graph
+        patch = g.patches_of([g.frame_ids[0]])
+        if patch.numel() == 0:
+            return True
+        t0 = time.perf_counter()
+        dst = torch.full_like(patch, g.frame_ids[-1])
+        pred = self.frontend.predict(PatchSet(g.patch_frame, g.patch_uv, g.inv_depth), patch,
+                                     dst, g.patch_uv[patch])
+        self.times.add("frontend", t0)
+        ok = pred.confidence.mean(-1) > 0.1
+        if not bool(ok.any()):
+            return False
+        flow = (pred.target_uv.double() - g.patch_uv[patch])[ok].norm(dim=-1)
+        return float(flow.median()) >= self.cfg.init_motion_frac * self.size[0]
+
+    def _drop_newest_while_static(self) -> None:
+        """Before initialisation and without motion (as DPVO): the new frame takes the pose of
+        the previous one (identity relative pose) and leaves, so initialisation waits for
+        parallax against the first frames."""
+        g = self.graph
+        fid, prev = g.frame_ids[-1], g.frame_ids[-2]
+        self.history.set_relative(fid, g.t_ns[-1], prev, g.R[-2], g.t[-2], g.R[-2], g.t[-2])
+        g.remove_frame(fid)
+        self.frontend.remove_frame(fid)
 
     def _predict_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Damped constant velocity in the body frame; identity before two frames exist."""
