@@ -62,3 +62,33 @@ def test_klt_flags_tracks_into_an_unrelated_image(clip) -> None:  # noqa: ANN001
     klt.remove_frame(2)
     with pytest.raises(KeyError):
         klt.predict(patches, ep, ed, gt)
+
+
+def test_klt_reuses_a_cached_match_only_from_nearby_starts(clip, monkeypatch) -> None:  # noqa: ANN001
+    klt = KltFrontend()
+    patches, ep, ed, gt = _edges(clip, klt)
+    init = gt + torch.randn(60, 2, generator=torch.Generator().manual_seed(1)) * 3.0
+    first = klt.predict(patches, ep, ed, init)
+    tracked: list[int] = []
+    track = klt._track
+    monkeypatch.setattr(klt, "_track", lambda *a: tracked.append(len(a[2])) or track(*a))
+    # starting where the first call ended: every good edge is served from the cache, the
+    # failed ones (kept at their start, far from LK's answer) are tried again
+    again = klt.predict(patches, ep, ed, first.target_uv)
+    assert sum(tracked) == int((first.confidence[:, 0] == MIN_CONF).sum()) < 10
+    tracked.clear()
+    torch.testing.assert_close(again.target_uv, first.target_uv)
+    torch.testing.assert_close(again.confidence, first.confidence)
+    # the same answer as a tracker without cache started at the same points
+    plain = KltFrontend(reuse_px=0.0)
+    _edges(clip, plain)
+    ref = plain.predict(patches, ep, ed, init)
+    torch.testing.assert_close(first.target_uv, ref.target_uv)
+    # far starts are tracked afresh; a replaced frame drops its cached matches
+    far = klt.predict(patches, ep, ed, first.target_uv + 5.0)
+    assert sum(tracked) == 60
+    tracked.clear()
+    klt.add_frame(2, clip.images[2].numpy())
+    klt.predict(patches, ep, ed, far.target_uv)
+    failed_into_1 = int(((far.confidence[:, 0] == MIN_CONF) & (ed == 1)).sum())
+    assert sum(tracked) == 30 + failed_into_1

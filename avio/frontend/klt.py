@@ -4,6 +4,11 @@ Tracking starts from the edge's initial reprojection (``OPTFLOW_USE_INITIAL_FLOW
 by tracking back to the source (forward-backward check), and the confidence per axis is
 ``exp(-|fb error| / fb_sigma)``; failed or inconsistent tracks keep the initial pixel with a
 near-zero confidence, so the back end ignores them.
+
+A match depends on the state only through its starting point, so results are cached per
+(patch, target frame): when the new starting point lies within ``reuse_px`` of the cached
+match, LK would converge there again and the cached match is returned (in the tracking loop
+only the edges into the newest frame are tracked afresh).
 """
 
 from __future__ import annotations
@@ -23,20 +28,28 @@ class KltFrontend:
     name = "klt"
 
     def __init__(self, win_size: int = 21, levels: int = 3, fb_threshold_px: float = 1.0,
-                 fb_sigma_px: float = 0.5, max_corners_quality: float = 0.01) -> None:
+                 fb_sigma_px: float = 0.5, max_corners_quality: float = 0.01,
+                 reuse_px: float = 1.0) -> None:
         self.win = (win_size, win_size)
         self.levels, self.fb_threshold, self.fb_sigma = levels, fb_threshold_px, fb_sigma_px
         self.quality = max_corners_quality
         self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         self.frames: dict[int, np.ndarray] = {}
+        self.reuse_px = reuse_px
+        # (src, dst) -> {patch pixel key: (target (2,), confidence (2,), ok)}
+        self.cache: dict[tuple[int, int], dict[tuple[int, int], tuple]] = {}
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         if image.ndim != 2 or image.dtype != np.uint8:
             raise ValueError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
+        self.remove_frame(frame_id)  # a replaced image invalidates its cached matches
         self.frames[int(frame_id)] = image
 
     def remove_frame(self, frame_id: int) -> None:
-        self.frames.pop(int(frame_id), None)
+        f = int(frame_id)
+        self.frames.pop(f, None)
+        for pair in [p for p in self.cache if f in p]:
+            del self.cache[pair]
 
     def select_patches(self, frame_id: int, n: int, generator: torch.Generator | None = None
                        ) -> torch.Tensor:
@@ -76,13 +89,32 @@ class KltFrontend:
             if s not in self.frames or d not in self.frames:
                 raise KeyError(f"frame {s if s not in self.frames else d} was never added")
             sel = ((src == s) & (edge_dst == d)).nonzero(as_tuple=True)[0]
-            p0 = patches.uv[edge_patch[sel]].detach().numpy().astype(np.float32).reshape(-1, 1, 2)
-            p1 = init_uv[sel].detach().numpy().astype(np.float32).reshape(-1, 1, 2)
-            p1f, fb, ok = self._track(self.frames[s], self.frames[d], p0, p1)
-            okt = torch.from_numpy(ok)
-            idx = sel[okt]
-            target[idx] = torch.from_numpy(p1f.reshape(-1, 2)[ok]).double()
-            c = np.exp(-fb.reshape(-1, 2)[ok] / self.fb_sigma)
-            conf[idx] = torch.from_numpy(np.clip(c, MIN_CONF, 1 - MIN_CONF)).double()
+            p0 = patches.uv[edge_patch[sel]].detach().numpy().astype(np.float32).reshape(-1, 2)
+            p1 = init_uv[sel].detach().numpy().astype(np.float32).reshape(-1, 2)
+            cache = self.cache.setdefault((s, d), {})
+            keys = [(int(round(u * 16)), int(round(v * 16))) for u, v in p0.tolist()]
+            out_t = np.zeros((len(keys), 2))
+            out_c = np.zeros((len(keys), 2))
+            out_ok = np.zeros(len(keys), dtype=bool)
+            fresh = []
+            for i, key in enumerate(keys):
+                hit = cache.get(key)
+                if hit is not None and np.linalg.norm(hit[0] - p1[i]) < self.reuse_px:
+                    out_t[i], out_c[i], out_ok[i] = hit
+                else:
+                    fresh.append(i)
+            if fresh:
+                fi = np.asarray(fresh)
+                p1f, fb, ok = self._track(self.frames[s], self.frames[d],
+                                          p0[fi].reshape(-1, 1, 2), p1[fi].reshape(-1, 1, 2))
+                out_t[fi] = p1f.reshape(-1, 2)
+                out_c[fi] = np.clip(np.exp(-fb.reshape(-1, 2) / self.fb_sigma), MIN_CONF,
+                                    1 - MIN_CONF)
+                out_ok[fi] = ok
+                for i in fresh:
+                    cache[keys[i]] = (out_t[i].copy(), out_c[i].copy(), bool(out_ok[i]))
+            idx = sel[torch.from_numpy(out_ok)]
+            target[idx] = torch.from_numpy(out_t[out_ok])
+            conf[idx] = torch.from_numpy(out_c[out_ok])
         dtype = init_uv.dtype
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, target.to(dtype), conf.to(dtype))
