@@ -116,6 +116,27 @@ def bench_frontend(preset: str = "cpu", repeats: int = 5) -> dict:
             "predict_ms_median": pred["wall_ms_median"]}
 
 
+def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: int = 60) -> dict:
+    """Visual odometry frames/s and ms per stage on a rendered sequence (frames 40+, moving)."""
+    from avio.data import open_sequence
+    from avio.data.synthetic import generate_sequence
+    from avio.vio.run import make_frontend, run_visual_odometry
+
+    tmp = Path(tempfile.mkdtemp(prefix="avio_bench_"))
+    try:
+        generate_sequence(tmp / "seq", seconds=(40 + frames) / 20 + 0.2, seed=11, width=width,
+                          height=height, progress=False)
+        with open_sequence(tmp / "seq", start=40) as seq:
+            res = run_visual_odometry(seq, make_frontend(frontend), max_frames=frames,
+                                      progress=False)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    timing = {k: round(v, 2) for k, v in res["timing"].items() if k.endswith("_ms_per_frame")}
+    return {"frontend": frontend, "size": [width, height], "frames": res["frames"],
+            "fps": res["frames"] / res["wall_s"],
+            "edges_per_round": res["timing"]["mean_edges_per_round"], **timing}
+
+
 BENCHMARKS: dict[str, Callable[[], dict]] = {
     "render_752x480": lambda: bench_render(),
     "render_376x240": lambda: bench_render(width=376, height=240),
@@ -125,4 +146,6 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "solvers_full_window": lambda: bench_solvers("full"),
     "solvers_cpu_window_random_walk": lambda: bench_solvers("cpu", "random_walk"),
     "frontend_cpu": lambda: bench_frontend("cpu"),
+    "tracking_learned": lambda: bench_tracking("learned"),
+    "tracking_klt": lambda: bench_tracking("klt"),
 }
