@@ -24,6 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frontend", nargs="+", default=["learned", "klt"],
                    choices=["learned", "klt", "oracle"])
     p.add_argument("--weights", default=None, help="front-end safetensors (default: shipped)")
+    p.add_argument("--iterations", type=int, default=1, help="learned: network calls per round")
     p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--updates", type=int, default=1)
@@ -47,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
             with open_sequence(data, start=a.start) as seq:
                 if name == "oracle" and not seq.has_depth:
                     continue
-                fe = make_frontend(name, a.weights if name == "learned" else None, seq=seq)
+                learned = name == "learned"
+                fe = make_frontend(name, a.weights if learned else None,
+                                   a.iterations if learned else 1, seq=seq)
                 res = run_visual_odometry(seq, fe, config, a.max_frames)
                 ev = evaluate_run(res, seq) or {}
             traj = save_trajectory(res, Path(a.out) / f"{Path(data).name}_{name}.txt")

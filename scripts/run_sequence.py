@@ -34,6 +34,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--frontend", choices=FRONTENDS, default="learned")
     ap.add_argument("--weights", help="front-end safetensors (default: the shipped ones)")
+    ap.add_argument("--iterations", type=int, default=1,
+                    help="learned front end: network calls per round (each re-reads the "
+                         "correlation at the previous call's targets)")
     ap.add_argument("--start", type=int, default=0, help="first frame")
     ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
     ap.add_argument("--window", type=int, default=10, help="frames in the sliding window")
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     config = VoConfig(window=args.window, patches_per_frame=args.patches, updates=args.updates)
-    frontend = make_frontend(args.frontend, args.weights)
+    frontend = make_frontend(args.frontend, args.weights, args.iterations)
     if args.data is None:
         path, gen = ensure_default_sequence(args.preset, args.seconds, args.seed)
         print(f"default sequence: {path}" + (" (rendered now)" if gen else " (reused)"),

@@ -74,6 +74,8 @@ def test_bad_inputs_are_reported(room: Path) -> None:
         VoConfig(init_frames=20)
     with pytest.raises(ConfigError, match="unknown front end"):
         make_frontend("sift")
+    with pytest.raises(ConfigError, match="learned front end only"):
+        make_frontend("klt", iterations=3)
     with open_sequence(room) as seq:
         vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc, (640, 480))
         with pytest.raises(ValueError, match="differs from the calibration"):

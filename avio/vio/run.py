@@ -27,9 +27,9 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
         from avio.frontend.learned import LearnedFrontend
 
         return LearnedFrontend(weights=weights, iterations=iterations)
+    if weights is not None or iterations != 1:
+        raise ConfigError("--weights and --iterations apply to the learned front end only")
     if name == "klt":
-        if weights is not None:
-            raise ConfigError("--weights applies to the learned front end only")
         from avio.frontend.klt import KltFrontend
 
         return KltFrontend()
