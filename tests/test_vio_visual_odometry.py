@@ -72,6 +72,8 @@ def test_bad_inputs_are_reported(room: Path) -> None:
         VoConfig(window=2)
     with pytest.raises(ConfigError, match="init_frames"):
         VoConfig(init_frames=20)
+    with pytest.raises(ConfigError, match="fixed_frames"):
+        VoConfig(fixed_frames=8)
     with pytest.raises(ConfigError, match="unknown front end"):
         make_frontend("sift")
     with pytest.raises(ConfigError, match="learned front end only"):

@@ -37,6 +37,7 @@ class VoConfig:
     """Tracking parameters (defaults sized for the ``cpu`` preset on 2 cores)."""
 
     window: int = 10  # frames in the window (keyframes + the newest two)
+    fixed_frames: int = 2  # oldest window frames held fixed after initialisation (gauge, scale)
     patches_per_frame: int = 48
     updates: int = 1  # front end + solver rounds per frame after initialisation
     ba_iters: int = 2  # Gauss-Newton iterations per round (the paper's two)
@@ -58,6 +59,8 @@ class VoConfig:
     def __post_init__(self) -> None:
         if self.window < 4:
             raise ConfigError(f"window must hold at least 4 frames, got {self.window}")
+        if not 2 <= self.fixed_frames < self.window - 2:
+            raise ConfigError(f"fixed_frames must lie in [2, window - 3], got {self.fixed_frames}")
         if not 2 <= self.init_frames <= self.window:
             raise ConfigError(f"init_frames must lie in [2, window], got {self.init_frames}")
         if (self.max_keyframe_gap is not None and self.max_keyframe_gap < 2) or min(
@@ -136,7 +139,7 @@ class VisualOdometry:
                 self.initialized = True
         else:
             for _ in range(self.cfg.updates):
-                self._round(n_fixed=2)
+                self._round(n_fixed=self.cfg.fixed_frames)
             self._keyframe_step()
         t0 = time.perf_counter()
         while len(self.graph) > self.cfg.window:
