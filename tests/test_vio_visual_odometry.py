@@ -91,7 +91,7 @@ def test_oracle_needs_depth(mh01: Path) -> None:
 
 @pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.05)])
 def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -> None:
-    """Measured 0.013 m (learned, shipped weights) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path."""
+    """Measured 0.014 m (learned, shipped weights) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path."""
     torch.set_num_threads(1)
     with open_sequence(room) as seq:
         result = run_visual_odometry(seq, make_frontend(name), VoConfig(), progress=False)
