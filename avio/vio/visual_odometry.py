@@ -106,15 +106,15 @@ class VisualOdometry:
         self.graph = PatchGraph()
         self.history = PoseHistory()
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
-        self.n_seen = 0
         self.initialized = False
-        self.last_keyframe_gap_ok = True
         self.times = StepTimes()
-        self.prev_motion: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
-        """Process one undistorted grey frame (H,W) uint8 at the calibrated size."""
+        """Process one undistorted grey frame (H,W) uint8 at the calibrated size.
+
+        ``frame_id`` is the frame's index in its sequence (increasing; the keyframe gap is
+        counted in id differences)."""
         h, w = image.shape[:2]
         if (w, h) != self.size:
             raise ValueError(f"frame {frame_id}: size {(w, h)} differs from the calibration "
@@ -128,7 +128,6 @@ class VisualOdometry:
         d = torch.full((uv.shape[0],), self._recent_inv_depth(), dtype=torch.float64)
         self.graph.add_patches(frame_id, uv.double(), d)
         t0 = self.times.add("patches", t0)
-        self.n_seen += 1
         if not self.initialized:
             if len(self.graph) >= self.cfg.init_frames and not self._moved():
                 self._drop_newest_while_static()
