@@ -10,6 +10,7 @@ matches from ground-truth depth, synthetic sequences only) gives the tracking lo
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
                     row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-    out = {"config": config.__dict__, "rows": rows}
+    out = {"config": dataclasses.asdict(config), "rows": rows}
     text = json.dumps(out, indent=2)
     print(text)
     print("\n| sequence | front end | ATE Sim(3) m | RPE 1 m | frames/s |", file=sys.stderr)
