@@ -31,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
                            "torch": torch.__version__, "load_avg_1min": os.getloadavg()[0]}}
     names = args.only or list(BENCHMARKS)
     if args.frontend:
-        names = [n for n in names if not n.startswith("tracking_") or n.endswith(args.frontend)]
+        names = [n for n in names
+                 if not n.startswith("tracking_") or n.split("_")[1] == args.frontend]
     for name in names:
         print(f"running {name} ...", file=sys.stderr, flush=True)
         results[name] = BENCHMARKS[name]()

@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frontend", choices=["learned", "klt", "both"], default="learned")
     p.add_argument("--weights", default=None, help="front-end safetensors (default: shipped)")
     p.add_argument("--iterations", type=int, default=1, help="network calls per edge")
+    p.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
+                    help="learned: largest image the network sees (default: the weights'; "
+                         "larger frames are shrunk, smaller ones used as they are)")
     p.add_argument("--clips", type=int, default=8, help="clips per sequence")
     p.add_argument("--clip-len", type=int, default=5)
     p.add_argument("--patches", type=int, default=48)
@@ -47,10 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"data": [str(s.root) for s in sequences], "protocol": protocol_dict(protocol),
                  "results": {}}
     if a.frontend in ("learned", "both"):
-        fe = LearnedFrontend(weights=weights, iterations=a.iterations)
+        fe = LearnedFrontend(weights=weights, iterations=a.iterations,
+                             max_input_size=a.input_size)
         meta = read_metadata(weights)
         out["weights"] = {"path": str(weights), "steps": meta.get("steps"),
-                          "iterations": a.iterations}
+                          "iterations": a.iterations, "max_input_size": fe.max_input_size}
         out["results"]["learned"] = evaluate(fe, sequences, protocol)
     if a.frontend in ("klt", "both"):
         out["results"]["klt"] = evaluate(KltFrontend(), sequences, protocol)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
+from avio.vio.visual_odometry import VoConfig
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
@@ -26,9 +28,13 @@ def main(argv: list[str] | None = None) -> int:
                    choices=["learned", "klt", "oracle"])
     p.add_argument("--weights", default=None, help="front-end safetensors (default: shipped)")
     p.add_argument("--iterations", type=int, default=1, help="learned: network calls per round")
+    p.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
+                    help="learned: largest image the network sees (default: the weights'; "
+                         "larger frames are shrunk, smaller ones used as they are)")
     p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
     p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--updates", type=int, default=1)
+    p.add_argument("--updates", type=int, default=VoConfig.updates,
+                   help="front end + solver rounds per frame (default %(default)s)")
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
@@ -39,7 +45,6 @@ def main(argv: list[str] | None = None) -> int:
     from avio.data import open_sequence
     from avio.io_utils import atomic_write_text
     from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
-    from avio.vio.visual_odometry import VoConfig
 
     torch.set_num_threads(a.threads)
     config = VoConfig(updates=a.updates)
@@ -51,12 +56,14 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 learned = name == "learned"
                 fe = make_frontend(name, a.weights if learned else None,
-                                   a.iterations if learned else 1, seq=seq)
+                                   a.iterations if learned else 1, seq=seq,
+                                   input_size=a.input_size if learned else None)
                 res = run_visual_odometry(seq, fe, config, a.max_frames)
                 ev = evaluate_run(res, seq) or {}
             traj = save_trajectory(res, Path(a.out) / f"{Path(data).name}_{name}.txt")
             row = {"sequence": Path(data).name, "frontend": name, "frames": res["frames"],
-                   "fps": res["frames"] / res["wall_s"], "trajectory": str(traj)}
+                   "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
+                   "network_input_size": getattr(fe, "input_size", None)}
             if ev:
                 row.update(ate_sim3_m=ev["ate_sim3"]["rmse"], scale=ev["ate_sim3"]["scale"],
                            path_m=ev["groundtruth_path_m"])

@@ -22,6 +22,7 @@ import _bootstrap  # noqa: F401
 
 from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
 from avio.vio.run import FRONTENDS
+from avio.vio.visual_odometry import VoConfig
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -37,11 +38,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--iterations", type=int, default=1,
                     help="learned front end: network calls per round (each re-reads the "
                          "correlation at the previous call's targets)")
+    ap.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
+                    help="learned: largest image the network sees (default: the weights'; "
+                         "larger frames are shrunk, smaller ones used as they are)")
     ap.add_argument("--start", type=int, default=0, help="first frame")
     ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
     ap.add_argument("--window", type=int, default=10, help="frames in the sliding window")
     ap.add_argument("--patches", type=int, default=48, help="patches per frame")
-    ap.add_argument("--updates", type=int, default=1, help="front end + solver rounds per frame")
+    ap.add_argument("--updates", type=int, default=VoConfig.updates,
+                    help="front end + solver rounds per frame (default %(default)s)")
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
     ap.add_argument("--json", help="also write the summary here")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
@@ -59,11 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     from avio.eval.trajectory import Trajectory
     from avio.io_utils import atomic_write_text
     from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
-    from avio.vio.visual_odometry import VoConfig
 
     torch.set_num_threads(args.threads)
     config = VoConfig(window=args.window, patches_per_frame=args.patches, updates=args.updates)
-    frontend = make_frontend(args.frontend, args.weights, args.iterations)
+    frontend = make_frontend(args.frontend, args.weights, args.iterations,
+                             input_size=args.input_size)
     if args.data is None:
         path, gen = ensure_default_sequence(args.preset, args.seconds, args.seed)
         print(f"default sequence: {path}" + (" (rendered now)" if gen else " (reused)"),
@@ -76,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                    "config": dataclasses.asdict(config)}
         result = run_visual_odometry(seq, frontend, config, args.max_frames,
                                      progress=not args.no_progress)
+        summary["network_input_size"] = getattr(frontend, "input_size", None)
         traj_path = save_trajectory(result, out / "trajectory.txt")
         summary["tracking"] = {"frames": result["frames"], "wall_s": result["wall_s"],
                                "fps": result["frames"] / result["wall_s"],

@@ -94,3 +94,41 @@ def test_shipped_weights_halve_the_error_on_an_unseen_scene(tmp_path: Path) -> N
     assert m["edges"] > 100
     assert m["median_epe_predicted_px"] < 0.5 * m["median_epe_initial_px"]
     assert m["confidence_error_spearman"] < -0.2
+
+
+@pytest.mark.parametrize(("image_hw", "max_size", "work_wh"), [
+    ((96, 128), None, (64, 48)),  # larger than the weights' size: shrunk
+    ((24, 32), None, (32, 24)),  # smaller: used as it is, never enlarged
+    ((48, 100), None, (64, 32)),  # aspect kept (the tighter side decides), multiples of 8
+    ((96, 128), (128, 96), (128, 96)),  # the caller's limit replaces the weights' size
+])
+def test_working_size_and_delta_scale(image_hw: tuple[int, int], max_size: tuple[int, int] | None,
+                                      work_wh: tuple[int, int]) -> None:
+    torch.manual_seed(2)
+    net = FrontendNet(TINY)
+    with torch.no_grad():
+        net.update.delta[1].bias.copy_(torch.tensor([1.0, -0.5]))  # constant feature-px flow
+    fe = LearnedFrontend(net=net, max_input_size=max_size)
+    img = np.random.default_rng(2).integers(0, 255, image_hw, dtype=np.uint8)
+    fe.add_frame(0, img)
+    fe.add_frame(1, img)
+    assert fe.input_size == work_wh
+    h, w = image_hw
+    patches = PatchSet(torch.zeros(1, dtype=torch.long), torch.tensor([[w / 2, h / 2]]),
+                       torch.ones(1))
+    init = torch.tensor([[w / 3, h / 3]])
+    edges = fe.predict(patches, torch.arange(1), torch.ones(1, dtype=torch.long), init)
+    per_feature_px = torch.tensor([w / work_wh[0], h / work_wh[1]]) * 4  # STRIDE 4
+    torch.testing.assert_close(edges.target_uv - init, torch.tensor([[1.0, -0.5]]) * per_feature_px)
+
+
+def test_new_image_size_once_all_frames_left() -> None:
+    fe = LearnedFrontend(net=FrontendNet(TINY))
+    fe.add_frame(0, np.zeros((96, 128), np.uint8))
+    with pytest.raises(ValueError, match="differs"):
+        fe.add_frame(1, np.zeros((24, 32), np.uint8))
+    fe.remove_frame(0)
+    fe.add_frame(1, np.zeros((24, 32), np.uint8))  # e.g. the next sequence of an evaluation
+    assert (fe.image_size, fe.input_size) == ((32, 24), (32, 24))
+    with pytest.raises(ValueError, match="too small"):
+        LearnedFrontend(net=FrontendNet(TINY), max_input_size=(8, 8))

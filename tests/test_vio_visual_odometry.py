@@ -78,6 +78,10 @@ def test_bad_inputs_are_reported(room: Path) -> None:
         make_frontend("sift")
     with pytest.raises(ConfigError, match="learned front end only"):
         make_frontend("klt", iterations=3)
+    with pytest.raises(ConfigError, match="learned front end only"):
+        make_frontend("klt", input_size=(752, 480))
+    with pytest.raises(ConfigError, match="too small"):
+        make_frontend("learned", input_size=(8, 8))
     with open_sequence(room) as seq:
         vo = VisualOdometry(OracleFrontend(seq), seq.camera.intrinsics, seq.T_bc, (640, 480))
         with pytest.raises(ValueError, match="differs from the calibration"):

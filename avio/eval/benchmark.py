@@ -87,15 +87,17 @@ def bench_solvers(preset: str, mode: str = "learned", windows: int = 5) -> dict:
     }
 
 
-def bench_frontend(preset: str = "cpu", repeats: int = 5) -> dict:
-    """Learned front end: encoding one frame and one correspondence call over a full edge set."""
+def bench_frontend(preset: str = "cpu", repeats: int = 5,
+                   size: tuple[int, int] | None = None) -> dict:
+    """Learned front end: encoding one frame (the preset's input or ``size`` W x H) and one
+    correspondence call over a full edge set."""
     from avio.learning.frontend_net import FrontendNet
     from avio.learning.frontend_net import preset as frontend_preset
 
     cfg = frontend_preset(preset)
     torch.manual_seed(0)
     net = FrontendNet(cfg).eval()
-    h, w = cfg.input_height, cfg.input_width
+    w, h = size or (cfg.input_width, cfg.input_height)
     n_frames = 10
     images = torch.randint(0, 255, (n_frames, h, w), dtype=torch.uint8)
     with torch.no_grad():
@@ -116,8 +118,10 @@ def bench_frontend(preset: str = "cpu", repeats: int = 5) -> dict:
             "predict_ms_median": pred["wall_ms_median"]}
 
 
-def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: int = 60) -> dict:
-    """Visual odometry frames/s and ms per stage on a rendered sequence (frames 40+, moving)."""
+def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: int = 60,
+                   input_size: tuple[int, int] | None = None) -> dict:
+    """Visual odometry frames/s and ms per stage on a rendered sequence (frames 40+, moving);
+    ``input_size`` limits what the learned network sees (default: its weights' size)."""
     from avio.data import open_sequence
     from avio.data.synthetic import generate_sequence
     from avio.vio.run import make_frontend, run_visual_odometry
@@ -127,12 +131,13 @@ def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: i
         generate_sequence(tmp / "seq", seconds=(40 + frames) / 20 + 0.2, seed=11, width=width,
                           height=height, progress=False)
         with open_sequence(tmp / "seq", start=40) as seq:
-            res = run_visual_odometry(seq, make_frontend(frontend), max_frames=frames,
-                                      progress=False)
+            fe = make_frontend(frontend, input_size=input_size)
+            res = run_visual_odometry(seq, fe, max_frames=frames, progress=False)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     timing = {k: round(v, 2) for k, v in res["timing"].items() if k.endswith("_ms_per_frame")}
-    return {"frontend": frontend, "size": [width, height], "frames": res["frames"],
+    return {"frontend": frontend, "size": [width, height],
+            "network_input_size": getattr(fe, "input_size", None), "frames": res["frames"],
             "fps": res["frames"] / res["wall_s"],
             "edges_per_round": res["timing"]["mean_edges_per_round"], **timing}
 
@@ -146,6 +151,8 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "solvers_full_window": lambda: bench_solvers("full"),
     "solvers_cpu_window_random_walk": lambda: bench_solvers("cpu", "random_walk"),
     "frontend_cpu": lambda: bench_frontend("cpu"),
+    "frontend_cpu_752x480": lambda: bench_frontend("cpu", size=(752, 480)),
     "tracking_learned": lambda: bench_tracking("learned"),
+    "tracking_learned_376x240": lambda: bench_tracking("learned", input_size=(376, 240)),
     "tracking_klt": lambda: bench_tracking("klt"),
 }

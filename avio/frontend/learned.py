@@ -1,9 +1,12 @@
 """The learned front end on a window: encode frames once, predict edges on demand.
 
-Images come in at full resolution and are resized to the preset's input size; all coordinates
-crossing this interface are full-resolution pixels. Each ``predict`` call is independent of the
-previous ones (no hidden state); ``iterations > 1`` re-reads the correlation at the previous
-call's targets (what the VIO loop does between Gauss-Newton steps, minus the solver).
+Images come in at full resolution; the network sees them at a working size no larger than
+``max_input_size`` (default: the weights' ``input_width x input_height``): larger images are
+shrunk (INTER_AREA, aspect kept), smaller ones are used as they are, never enlarged (either way
+rounded to multiples of 8, which the encoder needs). All coordinates crossing this interface
+are full-resolution pixels. Each ``predict`` call is independent of the previous ones (no hidden
+state); ``iterations > 1`` re-reads the correlation at the previous call's targets (what the
+VIO loop does between Gauss-Newton steps, minus the solver).
 """
 
 from __future__ import annotations
@@ -29,18 +32,31 @@ class LearnedFrontend:
     name = "learned"
 
     def __init__(self, net: FrontendNet | None = None, weights: str | Path | None = None,
-                 image_size: tuple[int, int] | None = None, iterations: int = 1) -> None:
+                 image_size: tuple[int, int] | None = None, iterations: int = 1,
+                 max_input_size: tuple[int, int] | None = None) -> None:
         self.net = net if net is not None else load_frontend(weights or default_weights_path())
         self.net.eval()
         cfg = self.net.config
-        self.input_size = (cfg.input_width, cfg.input_height)
-        self.image_size = image_size
+        self.max_input_size = tuple(max_input_size or (cfg.input_width, cfg.input_height))
+        if min(self.max_input_size) < 4 * STRIDE:
+            raise ValueError(f"max_input_size {self.max_input_size} is too small")
+        self.image_size: tuple[int, int] | None = None
+        self.input_size: tuple[int, int] | None = None
+        if image_size is not None:
+            self._set_image_size(tuple(image_size))
         self.iterations = iterations
         self.feats: dict[int, tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]] = {}
 
+    def _set_image_size(self, size: tuple[int, int]) -> None:
+        """Fix the full-resolution size and the working size the network sees."""
+        w, h = size
+        f = min(1.0, self.max_input_size[0] / w, self.max_input_size[1] / h)
+        self.image_size = (int(w), int(h))
+        self.input_size = (max(16, 8 * round(w * f / 8)), max(16, 8 * round(h * f / 8)))
+
     def _scale(self) -> torch.Tensor:
         """Feature pixels per full-resolution pixel along (u, v)."""
-        if self.image_size is None:
+        if self.image_size is None or self.input_size is None:
             raise ValueError("no frame added yet (image size unknown)")
         w, h = self.image_size
         return torch.tensor([self.input_size[0] / w / STRIDE, self.input_size[1] / h / STRIDE])
@@ -49,9 +65,9 @@ class LearnedFrontend:
         if image.ndim != 2 or image.dtype != np.uint8:
             raise ValueError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
         size = (image.shape[1], image.shape[0])
-        if self.image_size is None:
-            self.image_size = size
-        elif size != tuple(self.image_size):
+        if self.image_size is None or (not self.feats and size != self.image_size):
+            self._set_image_size(size)  # a new sequence may have another size
+        elif size != self.image_size:
             raise ValueError(f"frame size {size} differs from {self.image_size}")
         if size != self.input_size:
             image = cv2.resize(image, self.input_size, interpolation=cv2.INTER_AREA)

@@ -20,15 +20,22 @@ FRONTENDS = ("learned", "klt")
 
 
 def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
-                  seq: Sequence | None = None) -> Frontend:
-    """The front end called ``name``: ``learned`` (shipped or given weights), ``klt``, or
-    ``oracle`` (exact matches from the ground truth of ``seq``, synthetic data only)."""
+                  seq: Sequence | None = None,
+                  input_size: tuple[int, int] | None = None) -> Frontend:
+    """The front end called ``name``: ``learned`` (shipped or given weights, at most
+    ``input_size`` pixels seen by the network), ``klt``, or ``oracle`` (exact matches from the
+    ground truth of ``seq``, synthetic data only)."""
     if name == "learned":
         from avio.frontend.learned import LearnedFrontend
 
-        return LearnedFrontend(weights=weights, iterations=iterations)
-    if weights is not None or iterations != 1:
-        raise ConfigError("--weights and --iterations apply to the learned front end only")
+        try:
+            return LearnedFrontend(weights=weights, iterations=iterations,
+                                   max_input_size=input_size)
+        except ValueError as exc:
+            raise ConfigError(f"learned front end: {exc}") from None
+    if weights is not None or iterations != 1 or input_size is not None:
+        raise ConfigError("--weights, --iterations and --input-size apply to the learned front "
+                          "end only")
     if name == "klt":
         from avio.frontend.klt import KltFrontend
 

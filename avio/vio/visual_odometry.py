@@ -39,7 +39,7 @@ class VoConfig:
     window: int = 10  # frames in the window (keyframes + the newest two)
     fixed_frames: int = 2  # oldest window frames held fixed after initialisation (gauge, scale)
     patches_per_frame: int = 48
-    updates: int = 1  # front end + solver rounds per frame after initialisation
+    updates: int = 1  # front end + solver rounds per frame after initialisation (2: ~1.6x slower)
     ba_iters: int = 2  # Gauss-Newton iterations per round (the paper's two)
     init_frames: int = 6
     init_updates: int = 8
