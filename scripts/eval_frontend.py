@@ -15,12 +15,11 @@ import _bootstrap  # noqa: F401
 import torch
 
 from avio.frontend.evaluate import EvalProtocol, evaluate, protocol_dict
-from avio.frontend.klt import KltFrontend
-from avio.frontend.learned import LearnedFrontend
 from avio.io_utils import atomic_write_text
 from avio.learning.checkpoint import default_weights_path, read_metadata
 from avio.learning.flow_data import find_sequences
 from avio.learning.pretrain import Perturbation
+from avio.vio.run import make_frontend
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,14 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"data": [str(s.root) for s in sequences], "protocol": protocol_dict(protocol),
                  "results": {}}
     if a.frontend in ("learned", "both"):
-        fe = LearnedFrontend(weights=weights, iterations=a.iterations,
-                             max_input_size=a.input_size)
+        fe = make_frontend("learned", weights, a.iterations, input_size=a.input_size)
         meta = read_metadata(weights)
         out["weights"] = {"path": str(weights), "steps": meta.get("steps"),
                           "iterations": a.iterations, "max_input_size": fe.max_input_size}
         out["results"]["learned"] = evaluate(fe, sequences, protocol)
     if a.frontend in ("klt", "both"):
-        out["results"]["klt"] = evaluate(KltFrontend(), sequences, protocol)
+        out["results"]["klt"] = evaluate(make_frontend("klt"), sequences, protocol)
     text = json.dumps(out, indent=2)
     print(text)
     if a.json:
