@@ -14,6 +14,7 @@ from pathlib import Path
 import _bootstrap  # noqa: F401
 import torch
 
+from avio.cli import add_learned_frontend_args
 from avio.frontend.evaluate import EvalProtocol, evaluate, protocol_dict
 from avio.io_utils import atomic_write_text
 from avio.learning.checkpoint import default_weights_path, read_metadata
@@ -27,11 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", nargs="+", required=True, help="folders of ASL sequences with depth")
     p.add_argument("--json", default=None, help="write the results here too")
     p.add_argument("--frontend", choices=["learned", "klt", "both"], default="learned")
-    p.add_argument("--weights", default=None, help="front-end safetensors (default: shipped)")
-    p.add_argument("--iterations", type=int, default=1, help="network calls per edge")
-    p.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
-                    help="learned: largest image the network sees (default: the weights'; "
-                         "larger frames are shrunk, smaller ones used as they are)")
+    add_learned_frontend_args(p, "learned: network calls per edge")
     p.add_argument("--clips", type=int, default=8, help="clips per sequence")
     p.add_argument("--clip-len", type=int, default=5)
     p.add_argument("--patches", type=int, default=48)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
+from avio.cli import add_learned_frontend_args
 from avio.vio.visual_odometry import VoConfig
 
 
@@ -26,11 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", nargs="+", required=True, help="ASL sequence folders")
     p.add_argument("--frontend", nargs="+", default=["learned", "klt"],
                    choices=["learned", "klt", "oracle"])
-    p.add_argument("--weights", default=None, help="front-end safetensors (default: shipped)")
-    p.add_argument("--iterations", type=int, default=1, help="learned: network calls per round")
-    p.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
-                    help="learned: largest image the network sees (default: the weights'; "
-                         "larger frames are shrunk, smaller ones used as they are)")
+    add_learned_frontend_args(p, "learned: network calls per round")
     p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--updates", type=int, default=VoConfig.updates,

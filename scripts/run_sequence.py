@@ -20,6 +20,7 @@ from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
+from avio.cli import add_learned_frontend_args
 from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
 from avio.vio.run import FRONTENDS
 from avio.vio.visual_odometry import VoConfig
@@ -34,13 +35,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--seconds", type=float, default=DEFAULT_SECONDS)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--frontend", choices=FRONTENDS, default="learned")
-    ap.add_argument("--weights", help="front-end safetensors (default: the shipped ones)")
-    ap.add_argument("--iterations", type=int, default=1,
-                    help="learned front end: network calls per round (each re-reads the "
-                         "correlation at the previous call's targets)")
-    ap.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
-                    help="learned: largest image the network sees (default: the weights'; "
-                         "larger frames are shrunk, smaller ones used as they are)")
+    add_learned_frontend_args(ap, "learned: network calls per round (each re-reads the "
+                                  "correlation at the previous call's targets)")
     ap.add_argument("--start", type=int, default=0, help="first frame")
     ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
     ap.add_argument("--window", type=int, default=10, help="frames in the sliding window")
