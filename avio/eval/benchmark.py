@@ -153,6 +153,6 @@ BENCHMARKS: dict[str, Callable[[], dict]] = {
     "frontend_cpu": lambda: bench_frontend("cpu"),
     "frontend_cpu_752x480": lambda: bench_frontend("cpu", size=(752, 480)),
     "tracking_learned": lambda: bench_tracking("learned"),
-    "tracking_learned_376x240": lambda: bench_tracking("learned", input_size=(376, 240)),
+    "tracking_learned_752x480": lambda: bench_tracking("learned", input_size=(752, 480)),
     "tracking_klt": lambda: bench_tracking("klt"),
 }
