@@ -27,6 +27,9 @@ def parse_args(argv: list[str] | None = None) -> PretrainConfig:
     p.add_argument("--clip-len", type=int, default=5)
     p.add_argument("--crop", type=int, nargs=2, default=[320, 192], metavar=("W", "H"))
     p.add_argument("--no-crop", action="store_true")
+    p.add_argument("--scale-aug", type=float, nargs=2, default=None, metavar=("P", "S_MIN"),
+                   help="shrink a clip with probability P by a factor in [S_MIN, 1] (INTER_AREA, "
+                        "as the front end shrinks large frames)")
     p.add_argument("--max-stride", type=int, default=2)
     p.add_argument("--updates", type=int, default=3, help="unrolled updates per clip")
     p.add_argument("--ba", choices=["on", "off"], default="on",
@@ -51,6 +54,7 @@ def parse_args(argv: list[str] | None = None) -> PretrainConfig:
     return PretrainConfig(data=tuple(a.data), out=a.out, preset=a.preset, steps=a.steps,
                           lr=a.lr, clip_len=a.clip_len,
                           crop=None if a.no_crop else (a.crop[0], a.crop[1]),
+                          scale=None if a.scale_aug is None else (a.scale_aug[0], a.scale_aug[1]),
                           max_stride=a.max_stride, seed=a.seed,
                           checkpoint_every=a.checkpoint_every, max_minutes=a.max_minutes,
                           export=a.export, resume=not a.no_resume,

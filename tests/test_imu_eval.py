@@ -2,32 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
 import pytest
 import torch
-from conftest import EUROC_IMU_GT, REPO, require
+from conftest import EUROC_IMU_GT, load_script, require
 
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
 from avio.imu import evaluation as ev
 from avio.imu.params import ImuParams
 
 SEQ = "V1_02_medium"
-
-
-def _load_script():  # noqa: ANN202
-    spec = importlib.util.spec_from_file_location("imu_eval", REPO / "scripts" / "imu_eval.py")
-    mod = importlib.util.module_from_spec(spec)
-    import sys
-
-    sys.path.insert(0, str(REPO / "scripts"))
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(str(REPO / "scripts"))
-    return mod
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +24,7 @@ def seq():  # noqa: ANN201
 def test_imu_eval_script_on_a_short_slice(seq, tmp_path, capsys) -> None:
     torch.manual_seed(0)
     out = tmp_path / "r" / "imu_eval.json"
-    rc = _load_script().main(["--data", str(seq), "--json", str(out), "--duration", "4",
+    rc = load_script("imu_eval").main(["--data", str(seq), "--json", str(out), "--duration", "4",
                               "--const-seconds", "2", "--no-recursive"])
     assert rc == 0
     data = json.loads(out.read_text())

@@ -161,3 +161,33 @@ def test_agrees_with_the_shared_reader_on_generated_data(tmp_path: Path) -> None
             clip_img = cv2.imread(str(mine.image_paths[i]), cv2.IMREAD_GRAYSCALE)
             np.testing.assert_array_equal(f.image, clip_img)
             np.testing.assert_allclose(f.depth, load_depth(mine.depth_paths[i]), atol=1e-3)
+
+
+def test_shrunk_clips_keep_ground_truth_consistent(plane_seq: Path) -> None:
+    """A clip shrunk by the scale augmentation still reprojects onto the same texture."""
+    seqs = find_sequences(plane_seq.parent)
+    full = ClipDataset(seqs, 3, 4, augment=False, max_stride=1)[0]
+    ds = ClipDataset(seqs, 3, 4, augment=False, max_stride=1, scale=(1.0, 0.5))
+    clip = ds[0]
+    h, w = full.images.shape[1:]
+    sh, sw = clip.images.shape[1:]
+    assert 0.5 * w - 1 <= sw < w and 0.5 * h - 1 <= sh < h
+    f = sw / w
+    np.testing.assert_allclose(clip.intrinsics[0].item(), full.intrinsics[0].item() * f,
+                               rtol=1e-6)
+    uv = torch.tensor([[40.0, 30.0], [80.0, 50.0], [100.0, 60.0], [60.0, 40.0]]) * f
+    src = torch.zeros(4, dtype=torch.long)
+    dst = torch.full((4,), 2, dtype=torch.long)
+    inv_d = 1.0 / clip.depth[0, uv[:, 1].round().long(), uv[:, 0].round().long()]
+    uv2, front, _ = transform_points(clip.R_wb.double(), clip.t_wb.double(), clip.T_bc.double(),
+                                     clip.intrinsics.double(), uv.double(), inv_d.double(), src,
+                                     dst)
+    assert bool(front.all())
+    img0 = clip.images[0].numpy().astype(np.float32)
+    img2 = clip.images[2].numpy().astype(np.float32)
+    for (u, v), (u2, v2) in zip(uv.tolist(), uv2.tolist(), strict=True):
+        a = cv2.getRectSubPix(img0, (1, 1), (u, v))[0, 0]
+        b = cv2.getRectSubPix(img2, (1, 1), (u2, v2))[0, 0]
+        assert abs(a - b) < 6.0
+    with pytest.raises(ValueError, match="scale"):
+        ClipDataset(seqs, 3, 4, scale=(1.5, 0.5))

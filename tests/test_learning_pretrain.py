@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import load_script
 from test_learning_flow_data import write_plane_sequence
 
 from avio.learning.encoder import normalize_image
@@ -108,3 +109,15 @@ def test_torchrun_two_gloo_processes(data: Path, tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr[-3000:]
     prog = json.loads((out / "progress.json").read_text())
     assert prog["world_size"] == 2 and prog["steps"] == 2
+
+
+def test_cli_passes_the_scale_augmentation() -> None:
+    """``--scale-aug P S_MIN`` reaches the config; without it clips keep their size."""
+    cli = load_script("pretrain")
+    threads = torch.get_num_threads()
+    try:
+        base = ["--data", "d", "--out", "o"]
+        assert cli.parse_args(base).scale is None
+        assert cli.parse_args([*base, "--scale-aug", "0.5", "0.47"]).scale == (0.5, 0.47)
+    finally:
+        torch.set_num_threads(threads)

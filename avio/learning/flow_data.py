@@ -4,7 +4,8 @@ A sequence folder holds ``mav0/cam0`` (images, ``sensor.yaml`` with pinhole intr
 T_BS), ``mav0/depth0/data/<ts>.png`` (16-bit z-depth in mm, 0 = invalid) and
 ``mav0/state_groundtruth_estimate0/data.csv``; body poses are interpolated at the frame times
 (linear position, slerp rotation). A clip is ``clip_len`` frames ``stride`` apart, optionally
-cropped and photometrically augmented (the same crop for all frames of a clip).
+shrunk by a random factor, cropped and photometrically augmented (the same for all frames of a
+clip).
 """
 
 from __future__ import annotations
@@ -133,6 +134,19 @@ def photometric_augment(images: np.ndarray, rng: np.random.Generator) -> np.ndar
     return np.clip(x * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def shrink_clip(images: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tuple[int, int]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Resize a clip to ``size`` (w, h): images INTER_AREA (as the learned front end shrinks
+    frames), depth nearest (never blended across edges), intrinsics pixel-centre aligned."""
+    h, w = images.shape[1:]
+    nw, nh = size
+    sx, sy = nw / w, nh / h
+    images = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in images])
+    depth = np.stack([cv2.resize(d, size, interpolation=cv2.INTER_NEAREST) for d in depth])
+    K = np.array([K[0] * sx, K[1] * sy, (K[2] + 0.5) * sx - 0.5, (K[3] + 0.5) * sy - 0.5])
+    return images, depth, K
+
+
 @dataclass
 class Clip:
     """Frames of one clip as tensors: images uint8 (F,H,W), depth m (F,H,W), body poses."""
@@ -149,12 +163,14 @@ class ClipDataset(torch.utils.data.Dataset):
     """Deterministic random clips: item ``i`` always yields the same sequence, frames, crop, aug.
 
     ``size`` items; each picks a sequence, a stride in [1, max_stride] and a start frame from
-    a generator seeded by (seed, i).
+    a generator seeded by (seed, i). ``scale = (p, s_min)`` shrinks a clip with probability p
+    by a factor drawn in [s_min, 1] (never below the crop), so that full-resolution sequences
+    also teach the network the frames it sees after the front end's own shrinking.
     """
 
     def __init__(self, sequences: list[FlowSequence], clip_len: int, size: int, seed: int = 0,
                  max_stride: int = 2, crop: tuple[int, int] | None = None,
-                 augment: bool = True) -> None:
+                 augment: bool = True, scale: tuple[float, float] | None = None) -> None:
         if not sequences:
             raise ValueError("no sequences")
         too_short = [s.root for s in sequences if len(s) < clip_len]
@@ -162,6 +178,9 @@ class ClipDataset(torch.utils.data.Dataset):
             raise DataError(too_short[0], f"fewer than {clip_len} frames")
         self.sequences, self.clip_len, self.size = sequences, clip_len, size
         self.seed, self.max_stride, self.crop, self.augment = seed, max_stride, crop, augment
+        if scale is not None and not (0.0 <= scale[0] <= 1.0 and 0.0 < scale[1] <= 1.0):
+            raise ValueError(f"scale must be (probability in [0, 1], s_min in (0, 1]), got {scale}")
+        self.scale = scale
 
     def __len__(self) -> int:
         return self.size
@@ -179,6 +198,14 @@ class ClipDataset(torch.utils.data.Dataset):
         images = np.stack([load_gray(seq.image_paths[k]) for k in idx])
         depth = np.stack([load_depth(seq.depth_paths[k]) for k in idx])
         K = seq.intrinsics.copy()
+        if self.scale is not None and rng.random() < self.scale[0]:
+            h, w = images.shape[1:]
+            cw, ch = self.crop if self.crop is not None else (1, 1)
+            lo = max(self.scale[1], cw / w, ch / h)
+            f = float(rng.uniform(lo, 1.0)) if lo < 1.0 else 1.0
+            if f < 1.0:
+                size = (max(cw, round(w * f)), max(ch, round(h * f)))
+                images, depth, K = shrink_clip(images, depth, K, size)
         if self.crop is not None:
             cw, ch = self.crop
             h, w = images.shape[1:]

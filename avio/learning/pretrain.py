@@ -257,6 +257,7 @@ class PretrainConfig:
     grad_clip: float = 10.0
     clip_len: int = 5
     crop: tuple[int, int] | None = (320, 192)
+    scale: tuple[float, float] | None = None  # (probability, smallest factor) of shrinking a clip
     max_stride: int = 2
     seed: int = 0
     checkpoint_every: int = 50
@@ -304,7 +305,8 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
     out = Path(cfg.out)
     sequences = [s for d in cfg.data for s in find_sequences(d)]
     ds = ClipDataset(sequences, cfg.clip_len, size=10**9, seed=cfg.seed,
-                     max_stride=cfg.max_stride, crop=cfg.crop, augment=True)
+                     max_stride=cfg.max_stride, crop=cfg.crop, augment=True,
+                     scale=cfg.scale)
     net = FrontendNet(preset(cfg.preset))
     objective = PretrainObjective(net, cfg.settings)
     model: nn.Module = DistributedDataParallel(objective) if world > 1 else objective
