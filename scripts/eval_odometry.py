@@ -3,8 +3,10 @@
 python scripts/eval_odometry.py --data ../shared/data/euroc/MH_01_easy_frames_100-699 \
     /work/synth_eval/* --frontend learned klt --json outputs/eval_odometry.json
 
-Each (sequence, front end) run also leaves its TUM trajectory in --out. ``oracle`` (exact
+Each (sequence, front end, seed) run also leaves its TUM trajectory in --out. ``oracle`` (exact
 matches from ground-truth depth, synthetic sequences only) gives the tracking loop's ceiling.
+``--seeds 0 1 2 3 4`` repeats every run with other random patch choices and adds the median,
+min and max ATE per (sequence, front end), as DPVO reports the median of five runs.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -35,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seeds", type=int, nargs="+", default=[VoConfig.seed],
+                   help="random seeds of the patch choice; one run each (default %(default)s)")
     a = p.parse_args(argv)
 
     import torch
@@ -44,41 +49,64 @@ def main(argv: list[str] | None = None) -> int:
     from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
 
     torch.set_num_threads(a.threads)
-    config = VoConfig(updates=a.updates)
     rows = []
-    for data in a.data:
-        for name in a.frontend:
-            with open_sequence(data, start=a.start) as seq:
-                if name == "oracle" and not seq.has_depth:
-                    continue
-                learned = name == "learned"
-                fe = make_frontend(name, a.weights if learned else None,
-                                   a.iterations if learned else 1, seq=seq,
-                                   input_size=a.input_size if learned else None)
-                res = run_visual_odometry(seq, fe, config, a.max_frames)
-                ev = evaluate_run(res, seq) or {}
-            traj = save_trajectory(res, Path(a.out) / f"{Path(data).name}_{name}.txt")
-            row = {"sequence": Path(data).name, "frontend": name, "frames": res["frames"],
-                   "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
-                   "network_input_size": getattr(fe, "input_size", None)}
-            if ev:
-                row.update(ate_sim3_m=ev["ate_sim3"]["rmse"], scale=ev["ate_sim3"]["scale"],
-                           path_m=ev["groundtruth_path_m"])
-                if "rpe_1m_sim3" in ev:
-                    row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr)
-    out = {"config": dataclasses.asdict(config), "rows": rows}
+    runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
+    for data, name, seed in runs:
+        config = VoConfig(updates=a.updates, seed=seed)
+        with open_sequence(data, start=a.start) as seq:
+            if name == "oracle" and not seq.has_depth:
+                continue
+            learned = name == "learned"
+            fe = make_frontend(name, a.weights if learned else None,
+                               a.iterations if learned else 1, seq=seq,
+                               input_size=a.input_size if learned else None)
+            res = run_visual_odometry(seq, fe, config, a.max_frames)
+            ev = evaluate_run(res, seq) or {}
+        stem = f"{Path(data).name}_{name}" + (f"_seed{seed}" if len(a.seeds) > 1 else "")
+        traj = save_trajectory(res, Path(a.out) / f"{stem}.txt")
+        row = {"sequence": Path(data).name, "frontend": name, "seed": seed,
+               "frames": res["frames"],
+               "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
+               "network_input_size": getattr(fe, "input_size", None)}
+        if ev:
+            row.update(ate_sim3_m=ev["ate_sim3"]["rmse"], scale=ev["ate_sim3"]["scale"],
+                       path_m=ev["groundtruth_path_m"])
+            if "rpe_1m_sim3" in ev:
+                row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr)
+    summary = summarize_seeds(rows)
+    out = {"config": dataclasses.asdict(VoConfig(updates=a.updates)), "seeds": a.seeds,
+           "rows": rows, "summary": summary}
     text = json.dumps(out, indent=2)
     print(text)
-    print("\n| sequence | front end | ATE Sim(3) m | RPE 1 m | frames/s |", file=sys.stderr)
-    print("|---|---|---|---|---|", file=sys.stderr)
+    print("\n| sequence | front end | seed | ATE Sim(3) m | RPE 1 m | frames/s |", file=sys.stderr)
+    print("|---|---|---|---|---|---|", file=sys.stderr)
     for r in rows:
-        print(f"| {r['sequence']} | {r['frontend']} | {r.get('ate_sim3_m', float('nan')):.4f} | "
+        print(f"| {r['sequence']} | {r['frontend']} | {r['seed']} | "
+              f"{r.get('ate_sim3_m', float('nan')):.4f} | "
               f"{r.get('rpe_1m_sim3_m', float('nan')):.4f} | {r['fps']:.2f} |", file=sys.stderr)
+    if len(a.seeds) > 1:
+        print(f"\n| sequence | front end | median ATE of {len(a.seeds)} m | min | max |",
+              file=sys.stderr)
+        print("|---|---|---|---|---|", file=sys.stderr)
+        for r in summary:
+            print(f"| {r['sequence']} | {r['frontend']} | {r['ate_sim3_median_m']:.4f} | "
+                  f"{r['ate_sim3_min_m']:.4f} | {r['ate_sim3_max_m']:.4f} |", file=sys.stderr)
     if a.json:
         atomic_write_text(a.json, text + "\n")
     return 0
+
+
+def summarize_seeds(rows: list[dict]) -> list[dict]:
+    """Median, min and max ATE over the seeds of each (sequence, front end) with ground truth."""
+    groups: dict[tuple[str, str], list[float]] = {}
+    for r in rows:
+        if "ate_sim3_m" in r:
+            groups.setdefault((r["sequence"], r["frontend"]), []).append(r["ate_sim3_m"])
+    return [{"sequence": seq, "frontend": fe, "runs": len(v),
+             "ate_sim3_median_m": statistics.median(v), "ate_sim3_min_m": min(v),
+             "ate_sim3_max_m": max(v)} for (seq, fe), v in groups.items()]
 
 
 if __name__ == "__main__":

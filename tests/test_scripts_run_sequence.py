@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from avio.data.synthetic import generate_sequence
@@ -57,3 +58,23 @@ def test_eval_odometry_table(short_seq: Path, tmp_path: Path) -> None:
     assert [r["frontend"] for r in rows] == ["oracle", "klt"]
     assert rows[0]["ate_sim3_m"] < 0.01 and all(r["frames"] == 25 for r in rows)
     assert "| short | klt |" in p.stderr
+
+
+def test_eval_odometry_repeats_runs_over_seeds(short_seq: Path, tmp_path: Path) -> None:
+    """``--seeds`` gives one run per seed (other patch choices) and their median, min, max."""
+    js = tmp_path / "table.json"
+    p = _run(["scripts/eval_odometry.py", "--data", str(short_seq), "--frontend", "oracle",
+              "--start", "40", "--max-frames", "20", "--out", str(tmp_path / "tr"),
+              "--json", str(js), "--threads", "1", "--seeds", "3", "4", "5"])
+    assert p.returncode == 0, p.stderr
+    table = json.loads(js.read_text())
+    rows, summary = table["rows"], table["summary"]
+    assert [r["seed"] for r in rows] == [3, 4, 5] and table["seeds"] == [3, 4, 5]
+    trajs = [read_tum(r["trajectory"]) for r in rows]
+    assert len({r["trajectory"] for r in rows}) == 3
+    assert not np.allclose(trajs[0].p_wb, trajs[1].p_wb)  # other patches, other estimate
+    ates = sorted(r["ate_sim3_m"] for r in rows)
+    (s,) = summary
+    assert s["runs"] == 3 and s["ate_sim3_median_m"] == ates[1]
+    assert (s["ate_sim3_min_m"], s["ate_sim3_max_m"]) == (ates[0], ates[2])
+    assert "median ATE of 3" in p.stderr
