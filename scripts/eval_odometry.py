@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(a.threads)
     rows = []
+    labels = sequence_labels(a.data)
     runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
     for data, name, seed in runs:
         config = VoConfig(updates=a.updates, seed=seed)
@@ -62,9 +63,10 @@ def main(argv: list[str] | None = None) -> int:
                                input_size=a.input_size if learned else None)
             res = run_visual_odometry(seq, fe, config, a.max_frames)
             ev = evaluate_run(res, seq) or {}
-        stem = f"{Path(data).name}_{name}" + (f"_seed{seed}" if len(a.seeds) > 1 else "")
+        stem = labels[data].replace("/", "_") + f"_{name}"
+        stem += f"_seed{seed}" if len(a.seeds) > 1 else ""
         traj = save_trajectory(res, Path(a.out) / f"{stem}.txt")
-        row = {"sequence": Path(data).name, "frontend": name, "seed": seed,
+        row = {"sequence": labels[data], "frontend": name, "seed": seed,
                "frames": res["frames"],
                "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
                "network_input_size": getattr(fe, "input_size", None)}
@@ -96,6 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         atomic_write_text(a.json, text + "\n")
     return 0
+
+
+def sequence_labels(folders: list[str]) -> dict[str, str]:
+    """Each folder's name, or ``parent/name`` where two folders share a name (one size of a
+    sequence rendered twice), so that rows and trajectory files never mix them up."""
+    names = [Path(f).resolve().name for f in folders]
+    return {f: n if names.count(n) == 1 else f"{Path(f).resolve().parent.name}/{n}"
+            for f, n in zip(folders, names, strict=True)}
 
 
 def summarize_seeds(rows: list[dict]) -> list[dict]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 from avio.data.synthetic import generate_sequence
 from avio.eval.trajectory import read_tum
@@ -78,3 +79,11 @@ def test_eval_odometry_repeats_runs_over_seeds(short_seq: Path, tmp_path: Path) 
     assert s["runs"] == 3 and s["ate_sim3_median_m"] == ates[1]
     assert (s["ate_sim3_min_m"], s["ate_sim3_max_m"]) == (ates[0], ates[2])
     assert "median ATE of 3" in p.stderr
+
+
+def test_eval_odometry_labels_keep_same_named_sequences_apart(tmp_path: Path) -> None:
+    """One sequence rendered at two sizes (same folder name) gives two labels, two files."""
+    labels = load_script("eval_odometry").sequence_labels(
+        [str(tmp_path / "s376" / "room"), str(tmp_path / "s752" / "room"),
+         str(tmp_path / "s752" / "hall")])
+    assert list(labels.values()) == ["s376/room", "s752/room", "hall"]
