@@ -48,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.frontend in ("learned", "both"):
         fe = make_frontend("learned", weights, a.iterations, input_size=a.input_size)
         meta = read_metadata(weights)
-        out["weights"] = {"path": str(weights), "steps": meta.get("steps"),
+        # a fine-tuned file's "steps" count its last phase only; "total_steps" all phases
+        out["weights"] = {"path": str(weights),
+                          "steps": meta.get("total_steps", meta.get("steps")),
                           "iterations": a.iterations, "max_input_size": fe.max_input_size}
         out["results"]["learned"] = evaluate(fe, sequences, protocol)
     if a.frontend in ("klt", "both"):

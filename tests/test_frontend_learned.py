@@ -62,14 +62,16 @@ def test_delta_is_scaled_to_full_resolution() -> None:
 def test_eval_script_reports_both_frontends(tmp_path: Path) -> None:
     write_plane_sequence(tmp_path / "data" / "s", n_frames=6, seed=7, width=192, height=128)
     cfg = FrontendConfig("tiny", 192, 128, 8, 16, 24, 32, 12, 500)
-    export_weights(FrontendNet(cfg), tmp_path / "w.safetensors", {"steps": 1})
+    export_weights(FrontendNet(cfg), tmp_path / "w.safetensors", {"steps": 1, "total_steps": 3})
     out = tmp_path / "eval.json"
     cmd = [sys.executable, str(REPO / "scripts" / "eval_frontend.py"), "--data",
            str(tmp_path / "data"), "--json", str(out), "--frontend", "both", "--weights",
            str(tmp_path / "w.safetensors"), "--clips", "2", "--clip-len", "3", "--patches", "12"]
     res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
-    r = json.loads(out.read_text())["results"]
+    report = json.loads(out.read_text())
+    assert report["weights"]["steps"] == 3  # all phases of a fine-tuned file, not the last one
+    r = report["results"]
     for name in ("learned", "klt"):
         m = r[name]
         assert m["edges"] > 20 and 0 <= m["within_1px_ratio"] <= 1
