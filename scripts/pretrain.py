@@ -46,6 +46,8 @@ def parse_args(argv: list[str] | None = None) -> PretrainConfig:
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--init-weights", default=None,
                    help="start from these safetensors weights (new optimiser and schedule)")
+    p.add_argument("--phase-name", default=None,
+                   help="this run's name in the exported file's phases (default phase<N>)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -58,7 +60,8 @@ def parse_args(argv: list[str] | None = None) -> PretrainConfig:
                           max_stride=a.max_stride, seed=a.seed,
                           checkpoint_every=a.checkpoint_every, max_minutes=a.max_minutes,
                           export=a.export, resume=not a.no_resume,
-                          init_weights=a.init_weights, settings=settings)
+                          init_weights=a.init_weights, phase_name=a.phase_name,
+                          settings=settings)
 
 
 def main(argv: list[str] | None = None) -> int:

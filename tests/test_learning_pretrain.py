@@ -13,6 +13,7 @@ import torch
 from conftest import load_script
 from test_learning_flow_data import write_plane_sequence
 
+from avio.learning.checkpoint import next_phase_name, phase_lineage, read_metadata
 from avio.learning.encoder import normalize_image
 from avio.learning.flow_data import ClipDataset, find_sequences
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
@@ -95,6 +96,32 @@ def test_resume_continues_from_the_checkpoint(data: Path, tmp_path: Path) -> Non
                                    init_weights=str(latest)))
     prog = json.loads((tmp_path / "ft" / "progress.json").read_text())
     assert prog["steps"] == 1 and prog["init_weights"] == str(latest)
+    # ... and its weights carry the lineage: the 3 earlier steps, then its own 1
+    meta = read_metadata(tmp_path / "ft" / "frontend_latest.safetensors")
+    assert [ph["name"] for ph in meta["phases"]] == ["phase1", "phase2"]
+    assert [ph["steps"] for ph in meta["phases"]] == [3, 1]
+    assert meta["total_steps"] == 4 and meta["phase_name"] == "phase2"
+    assert meta["total_wall_seconds"] == pytest.approx(
+        sum(ph["wall_seconds"] for ph in meta["phases"]), abs=0.11)
+
+
+def test_phase_lineage_chains_earlier_phases() -> None:
+    """A file without ``phases`` counts as one phase; totals sum every phase."""
+    old = {"steps": 10, "wall_seconds": 5.0, "final": True, "config": {}, "format": "x"}
+    first = phase_lineage({"steps": 4, "wall_seconds": 2.5, "final": False,
+                           "stopped_by": "max_minutes (1) at step 4 of 9 planned"}, "ft", old)
+    assert [ph["name"] for ph in first["phases"]] == ["phase 1", "ft"]
+    assert "config" not in first["phases"][0] and first["phases"][1]["stopped_by"]
+    assert (first["total_steps"], first["total_wall_seconds"]) == (14, 7.5)
+    second = phase_lineage({"steps": 1, "wall_seconds": 1.0}, "again", {**old, **first})
+    assert [ph["name"] for ph in second["phases"]] == ["phase 1", "ft", "again"]
+    assert second["total_steps"] == 15
+    fresh = phase_lineage({"steps": 3, "wall_seconds": 1.0}, "phase1")
+    assert fresh["total_steps"] == 3 and len(fresh["phases"]) == 1
+    # names continue the highest number (the shipped file skips an unshipped phase 4)
+    assert next_phase_name(None) == "phase1" and next_phase_name(old) == "phase2"
+    skip = {"phases": [{"name": "phase3 (init from phase2)"}, {"name": "phase5"}, {"name": "x"}]}
+    assert next_phase_name(skip) == "phase6"
 
 
 def test_torchrun_two_gloo_processes(data: Path, tmp_path: Path) -> None:
@@ -119,5 +146,7 @@ def test_cli_passes_the_scale_augmentation() -> None:
         base = ["--data", "d", "--out", "o"]
         assert cli.parse_args(base).scale is None
         assert cli.parse_args([*base, "--scale-aug", "0.5", "0.47"]).scale == (0.5, 0.47)
+        assert cli.parse_args(base).phase_name is None
+        assert cli.parse_args([*base, "--phase-name", "phase8"]).phase_name == "phase8"
     finally:
         torch.set_num_threads(threads)

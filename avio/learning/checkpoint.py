@@ -9,6 +9,7 @@ network config and training facts, plus a readable ``.json`` copy of that metada
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,40 @@ def export_weights(net: FrontendNet, path: str | Path, info: dict[str, Any]) -> 
     atomic_write_with(path, lambda tmp: save_file(tensors, tmp, metadata=header))
     text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     atomic_write_with(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(text))
+
+
+PHASE_KEYS = ("steps", "planned_steps", "wall_seconds", "final", "stopped_by", "recent_metrics",
+              "init_weights", "train_config")
+
+
+def phase_lineage(run: dict[str, Any], name: str, init: dict[str, Any] | None = None
+                  ) -> dict[str, Any]:
+    """``phases``, ``total_steps`` and ``total_wall_seconds`` of a training run's weights.
+
+    ``run`` is the run's own metadata, ``init`` that of the weights it started from (None for a
+    fresh start): its phases (or, for a file without them, the file itself as one phase) come
+    first, so a fine-tuned file says how all its steps were spent.
+    """
+    earlier: list[dict[str, Any]] = []
+    if init is not None:
+        earlier = list(init.get("phases") or [
+            {"name": init.get("phase_name", "phase 1"),
+             **{k: init[k] for k in PHASE_KEYS if k in init}}])
+    phases = [*earlier, {"name": name, **{k: run[k] for k in PHASE_KEYS if k in run}}]
+    return {"phase_name": name, "phases": phases,
+            "total_steps": sum(int(ph.get("steps", 0)) for ph in phases),
+            "total_wall_seconds": round(sum(float(ph.get("wall_seconds", 0.0))
+                                            for ph in phases), 1)}
+
+
+def next_phase_name(init: dict[str, Any] | None) -> str:
+    """``phase<N+1>`` after the highest-numbered phase of ``init`` (``phase1`` from scratch)."""
+    if init is None:
+        return "phase1"
+    phases = init.get("phases") or [{}]
+    nums = [int(m.group(1)) for ph in phases
+            if (m := re.match(r"phase\s*(\d+)", str(ph.get("name", ""))))]
+    return f"phase{max(nums, default=len(phases)) + 1}"
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:

@@ -266,6 +266,7 @@ class PretrainConfig:
     export: str | None = None
     resume: bool = True
     init_weights: str | None = None  # start from these weights (fresh optimiser and schedule)
+    phase_name: str | None = None  # this run's name in the weights' ``phases`` lineage
     settings: TrainSettings = TrainSettings()
 
 
@@ -295,6 +296,9 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
         export_weights,
         load_checkpoint,
         load_frontend,
+        next_phase_name,
+        phase_lineage,
+        read_metadata,
         save_checkpoint,
     )
     from avio.learning.flow_data import ClipDataset, find_sequences
@@ -315,7 +319,10 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
                                                 pct_start=0.05, cycle_momentum=False,
                                                 anneal_strategy="linear")
     step, wall, skipped = 0, 0.0, 0
+    stopped_by: str | None = None
     ckpt_path = out / "checkpoint.pt"
+    init_meta = read_metadata(cfg.init_weights) if cfg.init_weights else None
+    phase_name = cfg.phase_name or next_phase_name(init_meta)
     if cfg.resume and ckpt_path.is_file():
         state = load_checkpoint(ckpt_path)
         net.load_state_dict(state["model"])
@@ -348,6 +355,9 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
                 "data": [str(s.root) for s in sequences], "use_ba": cfg.settings.use_ba,
                 "init_weights": cfg.init_weights,
                 "train_config": repr(cfg)}
+        if stopped_by is not None:
+            info["stopped_by"] = stopped_by
+        info.update(phase_lineage(info, phase_name, init_meta))
         export_weights(net, out / "frontend_latest.safetensors", info)
         if cfg.export:
             export_weights(net, cfg.export, info)
@@ -359,6 +369,7 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
     net.train()
     while step < cfg.steps:
         if cfg.max_minutes is not None and (time.time() - t_start) > 60 * cfg.max_minutes:
+            stopped_by = f"max_minutes ({cfg.max_minutes:g}) at step {step} of {cfg.steps} planned"
             break
         t0 = time.time()
         for attempt in range(8):  # every rank must step: retry clips without usable edges
