@@ -63,12 +63,13 @@ def phase_lineage(run: dict[str, Any], name: str, init: dict[str, Any] | None = 
     fresh start): its phases (or, for a file without them, the file itself as one phase) come
     first, so a fine-tuned file says how all its steps were spent.
     """
+    def entry(meta: dict[str, Any], phase: str) -> dict[str, Any]:
+        return {"name": phase, **{k: meta[k] for k in PHASE_KEYS if k in meta}}
+
     earlier: list[dict[str, Any]] = []
     if init is not None:
-        earlier = list(init.get("phases") or [
-            {"name": init.get("phase_name", "phase 1"),
-             **{k: init[k] for k in PHASE_KEYS if k in init}}])
-    phases = [*earlier, {"name": name, **{k: run[k] for k in PHASE_KEYS if k in run}}]
+        earlier = list(init.get("phases") or [entry(init, init.get("phase_name", "phase 1"))])
+    phases = [*earlier, entry(run, name)]
     return {"phase_name": name, "phases": phases,
             "total_steps": sum(int(ph.get("steps", 0)) for ph in phases),
             "total_wall_seconds": round(sum(float(ph.get("wall_seconds", 0.0))
