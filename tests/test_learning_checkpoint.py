@@ -72,4 +72,6 @@ def test_shipped_weights_load_and_are_small() -> None:
     assert path.stat().st_size < 20e6
     net = load_frontend(path)
     meta = read_metadata(path)
-    assert net.config.name == "cpu" and meta["steps"] > 0
+    assert net.config.name == "cpu" and meta["total_steps"] > 0
+    # the lineage adds up: every training step of every phase counted once
+    assert meta["total_steps"] == sum(int(ph.get("steps", 0)) for ph in meta["phases"])
