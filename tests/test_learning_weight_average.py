@@ -76,3 +76,12 @@ def test_script_writes_loadable_file(tmp_path: Path) -> None:
                                     "--out", str(out)], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "missing.safetensors" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_file_without_phases_counts_as_one(tmp_path: Path) -> None:
+    pa, _ = _files(tmp_path)
+    old = tmp_path / "old.safetensors"
+    export_weights(FrontendNet(TINY), old, {"steps": 5, "wall_seconds": 2.0})
+    info = average_lineage([old, pa], "soup")
+    assert [ph["name"] for ph in info["phases"]] == ["phase 1", "phase1", "phase2", "soup"]
+    assert info["total_steps"] == 35 and info["total_wall_seconds"] == 14.0

@@ -55,6 +55,22 @@ PHASE_KEYS = ("steps", "planned_steps", "wall_seconds", "final", "stopped_by", "
               "init_weights", "train_config")
 
 
+def _phase_entry(meta: dict[str, Any], name: str) -> dict[str, Any]:
+    return {"name": name, **{k: meta[k] for k in PHASE_KEYS if k in meta}}
+
+
+def weights_phases(meta: dict[str, Any]) -> list[dict[str, Any]]:
+    """The training phases a weights file went through (a file without ``phases`` is one)."""
+    return list(meta.get("phases") or [_phase_entry(meta, meta.get("phase_name", "phase 1"))])
+
+
+def lineage_totals(phases: list[dict[str, Any]]) -> dict[str, Any]:
+    """``total_steps`` and ``total_wall_seconds`` summed over ``phases``."""
+    return {"total_steps": sum(int(ph.get("steps", 0)) for ph in phases),
+            "total_wall_seconds": round(sum(float(ph.get("wall_seconds", 0.0))
+                                            for ph in phases), 1)}
+
+
 def phase_lineage(run: dict[str, Any], name: str, init: dict[str, Any] | None = None
                   ) -> dict[str, Any]:
     """``phases``, ``total_steps`` and ``total_wall_seconds`` of a training run's weights.
@@ -63,17 +79,9 @@ def phase_lineage(run: dict[str, Any], name: str, init: dict[str, Any] | None = 
     fresh start): its phases (or, for a file without them, the file itself as one phase) come
     first, so a fine-tuned file says how all its steps were spent.
     """
-    def entry(meta: dict[str, Any], phase: str) -> dict[str, Any]:
-        return {"name": phase, **{k: meta[k] for k in PHASE_KEYS if k in meta}}
-
-    earlier: list[dict[str, Any]] = []
-    if init is not None:
-        earlier = list(init.get("phases") or [entry(init, init.get("phase_name", "phase 1"))])
-    phases = [*earlier, entry(run, name)]
-    return {"phase_name": name, "phases": phases,
-            "total_steps": sum(int(ph.get("steps", 0)) for ph in phases),
-            "total_wall_seconds": round(sum(float(ph.get("wall_seconds", 0.0))
-                                            for ph in phases), 1)}
+    earlier = weights_phases(init) if init is not None else []
+    phases = [*earlier, _phase_entry(run, name)]
+    return {"phase_name": name, "phases": phases, **lineage_totals(phases)}
 
 
 def next_phase_name(init: dict[str, Any] | None) -> str:

@@ -13,7 +13,12 @@ from typing import Any
 import torch
 
 from avio.errors import WeightsError
-from avio.learning.checkpoint import load_frontend, read_metadata
+from avio.learning.checkpoint import (
+    lineage_totals,
+    load_frontend,
+    read_metadata,
+    weights_phases,
+)
 from avio.learning.frontend_net import FrontendNet
 
 
@@ -43,13 +48,10 @@ def average_lineage(paths: list[str | Path], name: str) -> dict[str, Any]:
     phases: list[dict[str, Any]] = []
     seen: set[str] = set()
     for m in metas:
-        for ph in m.get("phases") or [{"name": m.get("phase_name", str(m.get("steps")))}]:
+        for ph in weights_phases(m):
             if ph.get("name") not in seen:
                 seen.add(ph.get("name"))
                 phases.append(ph)
     inputs = [m.get("phase_name", Path(p).name) for m, p in zip(metas, paths, strict=True)]
     phases.append({"name": name, "steps": 0, "wall_seconds": 0.0, "averaged": inputs})
-    return {"phase_name": name, "phases": phases, "averaged": inputs,
-            "total_steps": sum(int(ph.get("steps", 0)) for ph in phases),
-            "total_wall_seconds": round(sum(float(ph.get("wall_seconds", 0.0))
-                                            for ph in phases), 1)}
+    return {"phase_name": name, "phases": phases, "averaged": inputs, **lineage_totals(phases)}
