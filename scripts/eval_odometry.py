@@ -3,7 +3,10 @@
 python scripts/eval_odometry.py --data ../shared/data/euroc/MH_01_easy_frames_100-699 \
     /work/synth_eval/* --frontend learned klt --json outputs/eval_odometry.json
 
-Each (sequence, front end, seed) run also leaves its TUM trajectory in --out. ``oracle`` (exact
+Each (sequence, front end, seed) run also leaves its TUM trajectory in --out. Every run with
+ground truth also checks the front end's matches against the true poses (epipolar distance of
+each match's target, pixels; see avio/eval/epipolar.py): the one accuracy measure of the
+matches themselves that real sequences without depth allow. ``oracle`` (exact
 matches from ground-truth depth, synthetic sequences only) gives the tracking loop's ceiling.
 ``--seeds 0 1 2 3 4`` repeats every run with other random patch choices and adds the median,
 min and max ATE per (sequence, front end), as DPVO reports the median of five runs.
@@ -35,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--updates", type=int, default=VoConfig.updates,
                    help="front end + solver rounds per frame (default %(default)s)")
+    p.add_argument("--patches", type=int, default=VoConfig.patches_per_frame,
+                   help="patches per frame (default %(default)s)")
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
@@ -53,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     labels = sequence_labels(a.data)
     runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
     for data, name, seed in runs:
-        config = VoConfig(updates=a.updates, seed=seed)
+        config = VoConfig(updates=a.updates, patches_per_frame=a.patches, seed=seed)
         with open_sequence(data, start=a.start) as seq:
             if name == "oracle" and not seq.has_depth:
                 continue
@@ -61,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             fe = make_frontend(name, a.weights if learned else None,
                                a.iterations if learned else 1, seq=seq,
                                input_size=a.input_size if learned else None)
-            res = run_visual_odometry(seq, fe, config, a.max_frames)
+            res = run_visual_odometry(seq, fe, config, a.max_frames, record_edges=True)
             ev = evaluate_run(res, seq) or {}
         stem = labels[data].replace("/", "_") + f"_{name}"
         stem += f"_seed{seed}" if len(a.seeds) > 1 else ""
@@ -75,26 +80,34 @@ def main(argv: list[str] | None = None) -> int:
                        path_m=ev["groundtruth_path_m"])
             if "rpe_1m_sim3" in ev:
                 row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
+            row["epipolar"] = ev["epipolar"]
         rows.append(row)
         print(json.dumps(row), file=sys.stderr)
     summary = summarize_seeds(rows)
-    out = {"config": dataclasses.asdict(VoConfig(updates=a.updates)), "seeds": a.seeds,
+    out = {"config": dataclasses.asdict(VoConfig(updates=a.updates, patches_per_frame=a.patches)),
+           "seeds": a.seeds,
            "rows": rows, "summary": summary}
     text = json.dumps(out, indent=2)
     print(text)
-    print("\n| sequence | front end | seed | ATE Sim(3) m | RPE 1 m | frames/s |", file=sys.stderr)
-    print("|---|---|---|---|---|---|", file=sys.stderr)
+    print("\n| sequence | front end | seed | ATE Sim(3) m | RPE 1 m | epipolar median px | "
+          "within 1 px | frames/s |", file=sys.stderr)
+    print("|---|---|---|---|---|---|---|---|", file=sys.stderr)
+    nan = float("nan")
     for r in rows:
+        epi = r.get("epipolar", {})
         print(f"| {r['sequence']} | {r['frontend']} | {r['seed']} | "
-              f"{r.get('ate_sim3_m', float('nan')):.4f} | "
-              f"{r.get('rpe_1m_sim3_m', float('nan')):.4f} | {r['fps']:.2f} |", file=sys.stderr)
+              f"{r.get('ate_sim3_m', nan):.4f} | {r.get('rpe_1m_sim3_m', nan):.4f} | "
+              f"{epi.get('median_px', nan):.3f} | {epi.get('within_1px', nan):.3f} | "
+              f"{r['fps']:.2f} |", file=sys.stderr)
     if len(a.seeds) > 1:
-        print(f"\n| sequence | front end | median ATE of {len(a.seeds)} m | min | max |",
-              file=sys.stderr)
-        print("|---|---|---|---|---|", file=sys.stderr)
+        print(f"\n| sequence | front end | median ATE of {len(a.seeds)} m | min | max | "
+              "median epipolar px |", file=sys.stderr)
+        print("|---|---|---|---|---|---|", file=sys.stderr)
         for r in summary:
+            epi = r["epipolar_median_px"]
             print(f"| {r['sequence']} | {r['frontend']} | {r['ate_sim3_median_m']:.4f} | "
-                  f"{r['ate_sim3_min_m']:.4f} | {r['ate_sim3_max_m']:.4f} |", file=sys.stderr)
+                  f"{r['ate_sim3_min_m']:.4f} | {r['ate_sim3_max_m']:.4f} | "
+                  f"{nan if epi is None else epi:.3f} |", file=sys.stderr)
     if a.json:
         atomic_write_text(a.json, text + "\n")
     return 0
@@ -109,14 +122,21 @@ def sequence_labels(folders: list[str]) -> dict[str, str]:
 
 
 def summarize_seeds(rows: list[dict]) -> list[dict]:
-    """Median, min and max ATE over the seeds of each (sequence, front end) with ground truth."""
-    groups: dict[tuple[str, str], list[float]] = {}
+    """Median, min and max ATE over the seeds of each (sequence, front end) with ground truth,
+    and the median over the runs of their median epipolar error."""
+    groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         if "ate_sim3_m" in r:
-            groups.setdefault((r["sequence"], r["frontend"]), []).append(r["ate_sim3_m"])
-    return [{"sequence": seq, "frontend": fe, "runs": len(v),
-             "ate_sim3_median_m": statistics.median(v), "ate_sim3_min_m": min(v),
-             "ate_sim3_max_m": max(v)} for (seq, fe), v in groups.items()]
+            groups.setdefault((r["sequence"], r["frontend"]), []).append(r)
+    out = []
+    for (seq, fe), runs in groups.items():
+        v = [r["ate_sim3_m"] for r in runs]
+        epi = [r["epipolar"]["median_px"] for r in runs if "median_px" in r.get("epipolar", {})]
+        out.append({"sequence": seq, "frontend": fe, "runs": len(v),
+                    "ate_sim3_median_m": statistics.median(v), "ate_sim3_min_m": min(v),
+                    "ate_sim3_max_m": max(v),
+                    "epipolar_median_px": statistics.median(epi) if epi else None})
+    return out
 
 
 if __name__ == "__main__":

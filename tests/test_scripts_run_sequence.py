@@ -59,6 +59,10 @@ def test_eval_odometry_table(short_seq: Path, tmp_path: Path) -> None:
     assert [r["frontend"] for r in rows] == ["oracle", "klt"]
     assert rows[0]["ate_sim3_m"] < 0.01 and all(r["frames"] == 25 for r in rows)
     assert "| short | klt |" in p.stderr
+    # matches checked against the true poses: the oracle's are exact, KLT's are not
+    oracle, klt = (r["epipolar"] for r in rows)
+    assert oracle["matches_used"] > 500 and klt["matches_used"] > 500
+    assert oracle["median_px"] < 0.01 < klt["median_px"] < 2.0
 
 
 def test_eval_odometry_repeats_runs_over_seeds(short_seq: Path, tmp_path: Path) -> None:
@@ -78,6 +82,8 @@ def test_eval_odometry_repeats_runs_over_seeds(short_seq: Path, tmp_path: Path) 
     (s,) = summary
     assert s["runs"] == 3 and s["ate_sim3_median_m"] == ates[1]
     assert (s["ate_sim3_min_m"], s["ate_sim3_max_m"]) == (ates[0], ates[2])
+    epi = sorted(r["epipolar"]["median_px"] for r in rows)
+    assert s["epipolar_median_px"] == epi[1]
     assert "median ATE of 3" in p.stderr
 
 

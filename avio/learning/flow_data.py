@@ -17,10 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation, Slerp
 
 from avio.data.csv_io import read_groundtruth, read_yaml
-from avio.errors import CalibrationError, DataError, GroundTruthError, ImageError
+from avio.data.pose_interp import interpolate_poses
+from avio.errors import CalibrationError, DataError, ImageError
 
 
 @dataclass
@@ -74,18 +74,6 @@ def read_camera(sensor_yaml: Path) -> tuple[np.ndarray, np.ndarray, int, int]:
     if np.any(dist != 0):
         raise CalibrationError(sensor_yaml, "flow clips need undistorted (zero distortion) images")
     return K, T, w, h
-
-
-def interpolate_poses(gt_t_ns: np.ndarray, R: np.ndarray, p: np.ndarray, t_ns: np.ndarray,
-                      source: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Body poses at times ``t_ns`` from ground truth (linear position, slerp rotation)."""
-    if t_ns.min() < gt_t_ns[0] or t_ns.max() > gt_t_ns[-1]:
-        raise GroundTruthError(source, "frame times fall outside the ground-truth time range")
-    tq = (t_ns - gt_t_ns[0]).astype(np.float64) * 1e-9
-    tg = (gt_t_ns - gt_t_ns[0]).astype(np.float64) * 1e-9
-    rot = Slerp(tg, Rotation.from_matrix(R))(tq).as_matrix()
-    pos = np.stack([np.interp(tq, tg, p[:, i]) for i in range(3)], -1)
-    return rot, pos
 
 
 def read_flow_sequence(root: str | Path) -> FlowSequence:

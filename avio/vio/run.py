@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from avio.data.sequence import Sequence
 from avio.errors import ConfigError, EvaluationError
+from avio.eval.epipolar import epipolar_summary
 from avio.eval.metrics import ate, rpe
 from avio.eval.trajectory import Trajectory, write_tum
 from avio.frontend.edges import Frontend
@@ -48,10 +49,13 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
 
 
 def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | None = None,
-                        max_frames: int | None = None, progress: bool = True) -> dict:
-    """Track ``seq`` (first ``max_frames`` frames); returns the trajectory and timing."""
+                        max_frames: int | None = None, progress: bool = True,
+                        record_edges: bool = False) -> dict:
+    """Track ``seq`` (first ``max_frames`` frames); returns the trajectory and timing, and with
+    ``record_edges`` the front end's matches into every frame (``edges``, see EdgeLog)."""
     cam = seq.camera
-    vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config)
+    vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config,
+                        record_edges=record_edges)
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     t_start = time.perf_counter()
     bar = tqdm(range(n), desc=f"VO {frontend.name}", file=sys.stderr, disable=not progress,
@@ -61,12 +65,16 @@ def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | No
         vo.track(i, int(frame.t_ns), frame.image)
     wall = time.perf_counter() - t_start
     t_ns, p, R = vo.trajectory()
-    return {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
-            "keyframes_in_window": len(vo.graph), "timing": vo.times.summary()}
+    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
+           "keyframes_in_window": len(vo.graph), "timing": vo.times.summary()}
+    if vo.edge_log is not None:
+        out["edges"] = vo.edge_log.arrays()
+    return out
 
 
 def evaluate_run(result: dict, seq: Sequence) -> dict | None:
-    """ATE (Sim(3) and SE(3)) and 1-m RPE of a run against the sequence's ground truth."""
+    """ATE (Sim(3) and SE(3)) and 1-m RPE of a run against the sequence's ground truth, and
+    the epipolar errors of its matches when they were recorded."""
     if seq.groundtruth is None:
         return None
     gt = Trajectory.from_groundtruth(seq.groundtruth)
@@ -80,6 +88,9 @@ def evaluate_run(result: dict, seq: Sequence) -> dict | None:
             out["rpe_1m_sim3"] = rpe(t, p, R, gt, delta=1.0, align="sim3")
         except EvaluationError as exc:
             out["rpe_1m_sim3"] = {"rmse": float("nan"), "error": str(exc)}
+    if "edges" in result:
+        out["epipolar"] = epipolar_summary(result["edges"], seq.frame_times_ns, seq.groundtruth,
+                                           seq.camera.K, seq.T_bc, seq.groundtruth_path)
     return out
 
 

@@ -17,6 +17,7 @@ The trajectory is scale-free: evaluate it with Sim(3) alignment.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -26,9 +27,9 @@ import torch
 
 from avio.backend.torch_ba import visual_gauss_newton
 from avio.errors import ConfigError
-from avio.frontend.edges import Frontend, PatchSet
+from avio.frontend.edges import EdgeSet, Frontend, PatchSet
 from avio.geometry import se3
-from avio.vio.patch_graph import PatchGraph
+from avio.vio.patch_graph import Edges, PatchGraph
 from avio.vio.pose_history import PoseHistory
 
 
@@ -93,11 +94,38 @@ class StepTimes:
         return out
 
 
+@dataclass
+class EdgeLog:
+    """Matches the solver used in the last round of every ``every``-th tracked frame: the
+    tracked frame's id, source frame id and pixel, target frame id and pixel, mean confidence.
+    Edges into the tracked frame itself are its fresh matches; the others have been refined
+    over earlier frames' rounds."""
+
+    every: int = 4
+    at_id: list[np.ndarray] = field(default_factory=list)
+    src_id: list[np.ndarray] = field(default_factory=list)
+    src_uv: list[np.ndarray] = field(default_factory=list)
+    dst_id: list[np.ndarray] = field(default_factory=list)
+    dst_uv: list[np.ndarray] = field(default_factory=list)
+    confidence: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything recorded, concatenated (empty arrays when nothing was)."""
+        shapes = {"src_uv": (0, 2), "dst_uv": (0, 2)}
+        return {f.name: np.concatenate(v) if (v := getattr(self, f.name))
+                else np.zeros(shapes.get(f.name, (0,)))
+                for f in dataclasses.fields(self) if f.name != "every"}
+
+
 class VisualOdometry:
-    """Feeds undistorted frames through a :class:`Frontend` and the visual window solver."""
+    """Feeds undistorted frames through a :class:`Frontend` and the visual window solver.
+
+    With ``record_edges`` the front end's correspondences into every tracked frame are kept in
+    :attr:`edge_log` (for accuracy checks against ground-truth poses, e.g. epipolar errors)."""
 
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
-                 image_size: tuple[int, int], config: VoConfig | None = None) -> None:
+                 image_size: tuple[int, int], config: VoConfig | None = None,
+                 record_edges: bool = False) -> None:
         self.frontend = frontend
         self.cfg = config or VoConfig()
         self.K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))
@@ -108,6 +136,7 @@ class VisualOdometry:
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
         self.initialized = False
         self.times = StepTimes()
+        self.edge_log: EdgeLog | None = EdgeLog() if record_edges else None
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -138,7 +167,10 @@ class VisualOdometry:
                 self.initialized = True
         else:
             for _ in range(self.cfg.updates):
-                self._round(n_fixed=self.cfg.fixed_frames)
+                last = self._round(n_fixed=self.cfg.fixed_frames)
+            if (self.edge_log is not None and last is not None
+                    and frame_id % self.edge_log.every == 0):
+                self._log_edges(frame_id, *last)
             self._keyframe_step()
         t0 = time.perf_counter()
         while len(self.graph) > self.cfg.window:
@@ -196,14 +228,15 @@ class VisualOdometry:
             recent = torch.arange(g.n_patches)
         return float(g.inv_depth[recent].median())
 
-    def _round(self, n_fixed: int) -> None:
-        """One front-end call on all edges, then ``ba_iters`` Gauss-Newton iterations."""
+    def _round(self, n_fixed: int) -> tuple[Edges, EdgeSet] | None:
+        """One front-end call on all edges, then ``ba_iters`` Gauss-Newton iterations; returns
+        the edges and the front end's prediction (None without edges)."""
         g, cfg = self.graph, self.cfg
         t0 = time.perf_counter()
         edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px)
         t0 = self.times.add("edges", t0)
         if len(edges) == 0:
-            return
+            return None
         patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
         pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         t0 = self.times.add("frontend", t0)
@@ -222,6 +255,17 @@ class VisualOdometry:
         self.times.add("solver", t0)
         self.times.edges += len(edges)
         self.times.rounds += 1
+        return edges, pred
+
+    def _log_edges(self, frame_id: int, edges: Edges, pred: EdgeSet) -> None:
+        """Append the round's edges (int32 ids, float32 values) to :attr:`edge_log`."""
+        log, patch = self.edge_log, edges.patch
+        log.at_id.append(np.full(len(edges), frame_id, dtype=np.int32))
+        log.src_id.append(self.graph.patch_frame[patch].int().numpy())
+        log.src_uv.append(self.graph.patch_uv[patch].float().numpy())
+        log.dst_id.append(edges.dst_id.int().numpy())
+        log.dst_uv.append(pred.target_uv.float().numpy())
+        log.confidence.append(pred.confidence.float().mean(-1).numpy())
 
     def _robust_weight(self, flow: torch.Tensor) -> torch.Tensor:
         """Huber weights (E,) of the proposed corrections: the threshold follows the bulk of the

@@ -1,0 +1,24 @@
+"""Ground-truth body poses at arbitrary times (frame times), interpolated between samples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from avio.errors import GroundTruthError
+
+
+def interpolate_poses(gt_t_ns: np.ndarray, R: np.ndarray, p: np.ndarray, t_ns: np.ndarray,
+                      source: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Body poses at times ``t_ns`` from ground truth (linear position, slerp rotation).
+
+    Raises GroundTruthError naming ``source`` when a time lies outside the ground truth."""
+    if t_ns.min() < gt_t_ns[0] or t_ns.max() > gt_t_ns[-1]:
+        raise GroundTruthError(source, "frame times fall outside the ground-truth time range")
+    tq = (t_ns - gt_t_ns[0]).astype(np.float64) * 1e-9
+    tg = (gt_t_ns - gt_t_ns[0]).astype(np.float64) * 1e-9
+    rot = Slerp(tg, Rotation.from_matrix(R))(tq).as_matrix()
+    pos = np.stack([np.interp(tq, tg, p[:, i]) for i in range(3)], -1)
+    return rot, pos

@@ -1,0 +1,98 @@
+"""Accuracy of a front end's matches on real images: epipolar distance under ground-truth poses.
+
+Real sequences have no ground-truth depth, so a match cannot be checked point to point, but its
+target must lie on the epipolar line of its source pixel under the true relative camera pose.
+The distance to that line (pixels of the undistorted frames) is a lower bound on the match
+error (the component along the line is invisible); it only means something with baseline, so
+frame pairs whose camera centres are closer than ``min_baseline_m`` are left out. Errors of the
+calibration, the ground truth and the camera-IMU time offset add a floor shared by every front
+end, so the numbers compare front ends on the same sequence rather than measure either alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from avio.data.pose_interp import interpolate_poses
+from avio.data.types import GroundTruth
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N,3) -> (N,3,3) cross-product matrices."""
+    z = np.zeros(v.shape[0])
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1),
+                     np.stack([v[:, 2], z, -v[:, 0]], -1),
+                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)
+
+
+def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndarray,
+                       p_wc_src: np.ndarray, R_wc_dst: np.ndarray, p_wc_dst: np.ndarray,
+                       K: np.ndarray) -> np.ndarray:
+    """Pixel distance (N,) of each ``dst_uv`` to the epipolar line of its ``src_uv``.
+
+    Camera poses T_wc (rotations (N,3,3), centres (N,3)) of the two frames, pinhole ``K``."""
+    R = np.einsum("nji,njk->nik", R_wc_dst, R_wc_src)  # R_dst_src
+    t = np.einsum("nji,nj->ni", R_wc_dst, p_wc_src - p_wc_dst)  # source centre in dst frame
+    Kinv = np.linalg.inv(K)
+    F = Kinv.T[None] @ _skew(t) @ R @ Kinv[None]
+    xs = np.concatenate([src_uv, np.ones((len(src_uv), 1))], 1)
+    xd = np.concatenate([dst_uv, np.ones((len(dst_uv), 1))], 1)
+    line = np.einsum("nij,nj->ni", F, xs)
+    return np.abs((xd * line).sum(-1)) / np.maximum(np.linalg.norm(line[:, :2], axis=1), 1e-300)
+
+
+def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    """The value below which half the total weight ``w`` lies (lower weighted median)."""
+    order = np.argsort(x)
+    cum = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cum, 0.5 * cum[-1])])
+
+
+def _stats(err: np.ndarray, conf: np.ndarray) -> dict:
+    """Median, mean, share within 1 and 3 px, confidence-error Spearman rho, and the median
+    weighted by confidence (the solver's weights: what it effectively fits)."""
+    if err.size == 0:
+        return {"matches_used": 0}
+    rho = spearmanr(conf, err).statistic if err.size > 2 and np.ptp(conf) > 0 else float("nan")
+    wmed = weighted_median(err, conf) if conf.sum() > 0 else float("nan")
+    return {"matches_used": int(err.size), "median_px": float(np.median(err)),
+            "confidence_weighted_median_px": wmed,
+            "mean_px": float(err.mean()), "within_1px": float((err < 1).mean()),
+            "within_3px": float((err < 3).mean()), "confidence_error_spearman": float(rho)}
+
+
+def epipolar_summary(log: dict[str, np.ndarray], frame_t_ns: np.ndarray, gt: GroundTruth,
+                     K: np.ndarray, T_bc: np.ndarray, source: str | Path,
+                     min_baseline_m: float = 0.05) -> dict:
+    """Epipolar errors of the matches in ``log`` (:meth:`EdgeLog.arrays`; frame ids index
+    ``frame_t_ns``): :func:`_stats` of all of them, and under ``fresh`` of those into the frame
+    being tracked (first predictions, before later rounds refine them).
+
+    Matches whose frames lie outside the ground truth's time span or closer than
+    ``min_baseline_m`` are not counted (``matches_used`` says how many were)."""
+    src, dst = log["src_id"].astype(np.int64), log["dst_id"].astype(np.int64)
+    out: dict = {"matches": int(src.size), "min_baseline_m": min_baseline_m}
+    ids = np.unique(np.concatenate([src, dst]))
+    t = frame_t_ns[ids]
+    inside = (t >= gt.t_ns[0]) & (t <= gt.t_ns[-1])
+    ids = ids[inside]
+    keep = np.isin(src, ids) & np.isin(dst, ids)
+    if ids.size:
+        R_wb, p_wb = interpolate_poses(gt.t_ns, gt.R_wb, gt.p_wb, frame_t_ns[ids], Path(source))
+        R_wc = R_wb @ T_bc[:3, :3]
+        p_wc = p_wb + R_wb @ T_bc[:3, 3]
+        pos = np.searchsorted(ids, np.where(keep, src, ids[0]))
+        pod = np.searchsorted(ids, np.where(keep, dst, ids[0]))
+        keep &= np.linalg.norm(p_wc[pos] - p_wc[pod], axis=1) >= min_baseline_m
+    if not keep.any():
+        return out | _stats(np.zeros(0), np.zeros(0)) | {"fresh": {"matches_used": 0}}
+    s, d = pos[keep], pod[keep]
+    err = epipolar_distances(log["src_uv"][keep].astype(np.float64),
+                             log["dst_uv"][keep].astype(np.float64), R_wc[s], p_wc[s],
+                             R_wc[d], p_wc[d], K)
+    conf = log["confidence"][keep].astype(np.float64)
+    fresh = dst[keep] == log["at_id"][keep]
+    return out | _stats(err, conf) | {"fresh": _stats(err[fresh], conf[fresh])}

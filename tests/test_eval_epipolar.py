@@ -1,0 +1,97 @@
+"""Epipolar distances under known poses: zero for true matches, exact for a pixel offset across
+the line, and the summary's frame-time and baseline filters."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from avio.data.types import GroundTruth
+from avio.eval.epipolar import epipolar_distances, epipolar_summary
+
+K = np.array([[460.0, 0.0, 370.0], [0.0, 455.0, 245.0], [0.0, 0.0, 1.0]])
+
+
+def _project(R_wc: np.ndarray, p_wc: np.ndarray, X: np.ndarray) -> np.ndarray:
+    x = (X - p_wc) @ R_wc  # world -> camera: R_wc^T (X - p)
+    uv = x @ K.T
+    return uv[:, :2] / uv[:, 2:]
+
+
+def _look(rotvec: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return Rotation.from_rotvec(rotvec).as_matrix(), centre
+
+
+vec3 = st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3).map(np.array)
+
+
+@settings(max_examples=50, deadline=None)
+@given(vec3, vec3, vec3, st.floats(0.1, 1.0), st.floats(-4.0, 4.0), st.integers(0, 2**31 - 1))
+def test_true_matches_lie_on_the_line_and_offsets_measure_exactly(
+        r1: np.ndarray, r2: np.ndarray, c2: np.ndarray, base: float, shift: float,
+        seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    R1, p1 = _look(r1, np.zeros(3))
+    assume(np.linalg.norm(c2) > 0.01)
+    R2, p2 = _look(r2, c2 / np.linalg.norm(c2) * base)
+    X = rng.uniform([-2, -2, 3], [2, 2, 8], (20, 3))  # in front of both cameras
+    u1, u2 = _project(R1, p1, X), _project(R2, p2, X)
+    n = len(X)
+    args = (np.repeat(R1[None], n, 0), np.repeat(p1[None], n, 0),
+            np.repeat(R2[None], n, 0), np.repeat(p2[None], n, 0), K)
+    np.testing.assert_allclose(epipolar_distances(u1, u2, *args), 0.0, atol=1e-6)
+    # move each target by `shift` pixels along the normal of its epipolar line
+    other = _project(R2, p2, p1[None] + (X - p1) * 2.0)  # a second point on the same line
+    d = other - u2
+    normal = np.stack([-d[:, 1], d[:, 0]], 1) / np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(epipolar_distances(u1, u2 + shift * normal, *args), abs(shift),
+                               atol=1e-6)
+
+
+def _straight_line_groundtruth() -> GroundTruth:
+    t = np.arange(0, 2_000_000_001, 5_000_000, dtype=np.int64)  # 2 s at 200 Hz
+    p = np.stack([t * 1e-9, np.zeros_like(t, float), np.zeros_like(t, float)], 1)  # 1 m/s
+    return GroundTruth(t, p, np.repeat(np.eye(3)[None], len(t), 0))
+
+
+def test_summary_drops_short_baselines_and_frames_outside_the_groundtruth() -> None:
+    gt = _straight_line_groundtruth()
+    frame_t = np.array([0.0, 0.02, 0.5, 1.0, 2.5]) * 1e9  # frame 4 lies after the ground truth
+    frame_t = frame_t.astype(np.int64)
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-2, -2, 3], [2, 2, 8], (10, 3))
+    R = np.eye(3)
+
+    def cam(k: int) -> np.ndarray:
+        return np.array([frame_t[k] * 1e-9, 0.0, 0.0])
+
+    rows = []
+    for s, d, err in [(0, 2, 0.0), (0, 3, 2.0), (0, 1, 5.0), (1, 4, 9.0)]:
+        u1 = _project(R, cam(s), X)
+        u2 = _project(R, cam(d), X) if d < 4 else u1
+        u2 = u2 + np.array([0.0, err])  # motion along x: epipolar lines are horizontal
+        rows.append((s, d, u1, u2))
+    log = {"at_id": np.concatenate([np.full(10, d) for _, d, _, _ in rows]),
+           "src_id": np.concatenate([np.full(10, s) for s, _, _, _ in rows]),
+           "dst_id": np.concatenate([np.full(10, d) for _, d, _, _ in rows]),
+           "src_uv": np.concatenate([r[2] for r in rows]),
+           "dst_uv": np.concatenate([r[3] for r in rows]),
+           "confidence": np.concatenate([np.full(10, c) for c in (0.9, 0.4, 0.5, 0.5)])}
+    out = epipolar_summary(log, frame_t, gt, K, np.eye(4), "gt.csv", min_baseline_m=0.05)
+    # pair (0,1) is 2 cm apart, pair (1,4) has frame 4 outside the ground truth: both left out
+    assert out["matches"] == 40 and out["matches_used"] == 20
+    assert abs(out["median_px"] - 1.0) < 1e-6  # median of ten 0 px and ten 2 px errors
+    assert abs(out["mean_px"] - 1.0) < 1e-6 and out["within_1px"] == 0.5
+    assert out["within_3px"] == 1.0
+    assert out["confidence_error_spearman"] < -0.9  # the confident half is the exact half
+    assert out["fresh"]["matches_used"] == 20  # every match here went into its tracked frame
+
+
+def test_summary_without_usable_matches_says_so() -> None:
+    gt = _straight_line_groundtruth()
+    log = {k: np.zeros((0, 2) if k.endswith("uv") else 0)
+           for k in ("at_id", "src_id", "dst_id", "src_uv", "dst_uv", "confidence")}
+    out = epipolar_summary(log, np.array([0, 10], dtype=np.int64), gt, K, np.eye(4), "gt.csv")
+    assert out["matches"] == 0 and out["matches_used"] == 0 and "median_px" not in out
