@@ -52,7 +52,8 @@ def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | No
                         max_frames: int | None = None, progress: bool = True,
                         record_edges: bool = False) -> dict:
     """Track ``seq`` (first ``max_frames`` frames); returns the trajectory and timing, and with
-    ``record_edges`` the front end's matches into every frame (``edges``, see EdgeLog)."""
+    ``record_edges`` the matches the solver used (``edges``: the last round of every 4th frame,
+    see EdgeLog)."""
     cam = seq.camera
     vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config,
                         record_edges=record_edges)

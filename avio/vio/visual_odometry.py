@@ -120,8 +120,9 @@ class EdgeLog:
 class VisualOdometry:
     """Feeds undistorted frames through a :class:`Frontend` and the visual window solver.
 
-    With ``record_edges`` the front end's correspondences into every tracked frame are kept in
-    :attr:`edge_log` (for accuracy checks against ground-truth poses, e.g. epipolar errors)."""
+    With ``record_edges`` the matches the solver used in the last round of every 4th tracked
+    frame are kept in :attr:`edge_log` (for checks against ground-truth poses, e.g. epipolar
+    errors)."""
 
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
                  image_size: tuple[int, int], config: VoConfig | None = None,
