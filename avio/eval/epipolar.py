@@ -18,14 +18,7 @@ from scipy.stats import spearmanr
 
 from avio.data.pose_interp import interpolate_poses
 from avio.data.types import GroundTruth
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(N,3) -> (N,3,3) cross-product matrices."""
-    z = np.zeros(v.shape[0])
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1),
-                     np.stack([v[:, 2], z, -v[:, 0]], -1),
-                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)
+from avio.geometry.so3_np import hat
 
 
 def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndarray,
@@ -37,7 +30,7 @@ def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndar
     R = np.einsum("nji,njk->nik", R_wc_dst, R_wc_src)  # R_dst_src
     t = np.einsum("nji,nj->ni", R_wc_dst, p_wc_src - p_wc_dst)  # source centre in dst frame
     Kinv = np.linalg.inv(K)
-    F = Kinv.T[None] @ _skew(t) @ R @ Kinv[None]
+    F = Kinv.T[None] @ hat(t) @ R @ Kinv[None]
     xs = np.concatenate([src_uv, np.ones((len(src_uv), 1))], 1)
     xd = np.concatenate([dst_uv, np.ones((len(dst_uv), 1))], 1)
     line = np.einsum("nij,nj->ni", F, xs)
