@@ -40,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="front end + solver rounds per frame (default %(default)s)")
     p.add_argument("--patches", type=int, default=VoConfig.patches_per_frame,
                    help="patches per frame (default %(default)s)")
+    p.add_argument("--confidence-power", type=float, default=VoConfig.confidence_power,
+                   help="solver weight = confidence ** this (default %(default)s)")
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
@@ -57,8 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     labels = sequence_labels(a.data)
     runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
+    base = VoConfig(updates=a.updates, patches_per_frame=a.patches,
+                    confidence_power=a.confidence_power)
     for data, name, seed in runs:
-        config = VoConfig(updates=a.updates, patches_per_frame=a.patches, seed=seed)
+        config = dataclasses.replace(base, seed=seed)
         with open_sequence(data, start=a.start) as seq:
             if name == "oracle" and not seq.has_depth:
                 continue
@@ -84,9 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(json.dumps(row), file=sys.stderr)
     summary = summarize_seeds(rows)
-    out = {"config": dataclasses.asdict(VoConfig(updates=a.updates, patches_per_frame=a.patches)),
-           "seeds": a.seeds,
-           "rows": rows, "summary": summary}
+    out = {"config": dataclasses.asdict(base), "seeds": a.seeds, "rows": rows,
+           "summary": summary}
     text = json.dumps(out, indent=2)
     print(text)
     print("\n| sequence | front end | seed | ATE Sim(3) m | RPE 1 m | epipolar median px | "

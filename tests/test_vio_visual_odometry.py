@@ -74,6 +74,9 @@ def test_bad_inputs_are_reported(room: Path) -> None:
         VoConfig(init_frames=20)
     with pytest.raises(ConfigError, match="fixed_frames"):
         VoConfig(fixed_frames=8)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="confidence_power"):
+            VoConfig(confidence_power=bad)
     with pytest.raises(ConfigError, match="unknown front end"):
         make_frontend("sift")
     with pytest.raises(ConfigError, match="learned front end only"):
