@@ -40,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="front end + solver rounds per frame (default %(default)s)")
     p.add_argument("--patches", type=int, default=VoConfig.patches_per_frame,
                    help="patches per frame (default %(default)s)")
-    p.add_argument("--confidence-power", type=float, default=VoConfig.confidence_power,
-                   help="solver weight = confidence ** this (default %(default)s)")
+    p.add_argument("--confidence-power", type=float, default=None,
+                   help="solver weight = confidence ** this (default: the front end's own, "
+                        "learned 3, KLT 1)")
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)

@@ -43,6 +43,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--patches", type=int, default=48, help="patches per frame")
     ap.add_argument("--updates", type=int, default=VoConfig.updates,
                     help="front end + solver rounds per frame (default %(default)s)")
+    ap.add_argument("--confidence-power", type=float, default=None,
+                    help="solver weight = front-end confidence ** this (default: the front "
+                         "end's own, learned 3, KLT 1)")
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
     ap.add_argument("--json", help="also write the summary here")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
@@ -62,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
 
     torch.set_num_threads(args.threads)
-    config = VoConfig(window=args.window, patches_per_frame=args.patches, updates=args.updates)
+    config = VoConfig(window=args.window, patches_per_frame=args.patches, updates=args.updates,
+                      confidence_power=args.confidence_power)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size)
     if args.data is None:

@@ -144,3 +144,12 @@ def test_initialisation_waits_for_motion(room: Path) -> None:
         n0 = vo.cfg.init_frames - 1
         assert np.allclose(p[n0:30], p[n0 - 1], atol=1e-12)  # dropped: the kept frame's pose
         assert np.allclose(p[:n0], p[0], atol=1e-6)  # the kept static frames, solved
+
+
+def test_solver_weights_use_the_front_ends_confidence_power_unless_overridden() -> None:
+    K, size = np.array([200.0, 200.0, 160.0, 120.0]), (320, 240)
+    for name, power in [("klt", 1.0), ("learned", 3.0)]:
+        fe = make_frontend(name)
+        assert VisualOdometry(fe, K, np.eye(4), size).confidence_power == power
+        vo = VisualOdometry(fe, K, np.eye(4), size, VoConfig(confidence_power=0.0))
+        assert vo.confidence_power == 0.0

@@ -83,6 +83,8 @@ class Frontend(Protocol):
     """What the VIO loop needs from a front end (learned or KLT)."""
 
     name: str
+    # solver weight = confidence ** this unless VoConfig.confidence_power overrides it
+    confidence_power: float
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         """Take a new undistorted grey frame (H,W) uint8 at full resolution."""

@@ -26,6 +26,7 @@ class KltFrontend:
     """Pyramidal LK over stored full-resolution frames; fills :class:`EdgeSet`."""
 
     name = "klt"
+    confidence_power = 1.0  # its confidences sit near 1; a higher power made MH_01 worse
 
     def __init__(self, win_size: int = 21, levels: int = 3, fb_threshold_px: float = 1.0,
                  fb_sigma_px: float = 0.5, max_corners_quality: float = 0.01,

@@ -30,6 +30,10 @@ class LearnedFrontend:
     """Wraps :class:`FrontendNet` with per-frame feature caching and pixel-scale conversion."""
 
     name = "learned"
+    # the network's confidences span a narrow range (median ~0.83, 90th percentile ~0.92) while
+    # ranking errors well; cubing them as solver weights separates good from bad matches
+    # (README, "Sharper confidence weights")
+    confidence_power = 3.0
 
     def __init__(self, net: FrontendNet | None = None, weights: str | Path | None = None,
                  image_size: tuple[int, int] | None = None, iterations: int = 1,

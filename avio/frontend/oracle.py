@@ -21,6 +21,7 @@ class OracleFrontend:
     """Exact correspondences (confidence ``confidence``) from a sequence's depth and poses."""
 
     name = "oracle"
+    confidence_power = 1.0
 
     def __init__(self, seq: Sequence, confidence: float = 0.9, margin_px: int = 8) -> None:
         gt = seq.groundtruth

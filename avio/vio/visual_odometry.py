@@ -50,7 +50,8 @@ class VoConfig:
     motion_damping: float = 0.5
     damping: float = 1e-4
     edge_margin_px: float = 8.0
-    confidence_power: float = 1.0  # solver weight = front-end confidence ** this (0: ignore it)
+    # solver weight = front-end confidence ** this (0: ignore it); None: the front end's own
+    confidence_power: float | None = None
     robust: bool = True  # Huber-reweight the front end's corrections (IRLS)
     robust_min_frac: float = 0.004  # Huber threshold floor, fraction of the image width
     robust_mad_factor: float = 3.0  # Huber threshold = this x the robust spread of the flows
@@ -69,7 +70,7 @@ class VoConfig:
                 self.patches_per_frame, self.updates) < 1:
             raise ConfigError("max_keyframe_gap must be >= 2 (or None), patches_per_frame and "
                               "updates >= 1")
-        if not self.confidence_power >= 0:
+        if self.confidence_power is not None and not self.confidence_power >= 0:
             raise ConfigError(f"confidence_power must be >= 0 (0: ignore the front end's "
                               f"confidence), got {self.confidence_power}")
 
@@ -142,6 +143,8 @@ class VisualOdometry:
         self.initialized = False
         self.times = StepTimes()
         self.edge_log: EdgeLog | None = EdgeLog() if record_edges else None
+        self.confidence_power = (self.cfg.confidence_power if self.cfg.confidence_power is not None
+                                 else frontend.confidence_power)
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -245,7 +248,7 @@ class VisualOdometry:
         patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
         pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         t0 = self.times.add("frontend", t0)
-        weight = pred.confidence.double() ** cfg.confidence_power
+        weight = pred.confidence.double() ** self.confidence_power
         if cfg.robust:
             weight = weight * self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
         R, t, d = visual_gauss_newton(
