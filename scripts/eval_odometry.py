@@ -23,7 +23,7 @@ from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
-from avio.cli import add_learned_frontend_args
+from avio.cli import add_learned_frontend_args, add_tracking_args, tracking_config
 from avio.vio.visual_odometry import VoConfig
 
 
@@ -36,13 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     add_learned_frontend_args(p, "learned: network calls per round")
     p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
     p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--updates", type=int, default=VoConfig.updates,
-                   help="front end + solver rounds per frame (default %(default)s)")
-    p.add_argument("--patches", type=int, default=VoConfig.patches_per_frame,
-                   help="patches per frame (default %(default)s)")
-    p.add_argument("--confidence-power", type=float, default=None,
-                   help="solver weight = confidence ** this (default: the front end's own, "
-                        "learned 3, KLT 1)")
+    add_tracking_args(p)
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
@@ -60,8 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     labels = sequence_labels(a.data)
     runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
-    base = VoConfig(updates=a.updates, patches_per_frame=a.patches,
-                    confidence_power=a.confidence_power)
+    base = tracking_config(a)
     for data, name, seed in runs:
         config = dataclasses.replace(base, seed=seed)
         with open_sequence(data, start=a.start) as seq:

@@ -20,10 +20,9 @@ from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
-from avio.cli import add_learned_frontend_args
+from avio.cli import add_learned_frontend_args, add_tracking_args, tracking_config
 from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
 from avio.vio.run import FRONTENDS
-from avio.vio.visual_odometry import VoConfig
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -40,12 +39,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--start", type=int, default=0, help="first frame")
     ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
     ap.add_argument("--window", type=int, default=10, help="frames in the sliding window")
-    ap.add_argument("--patches", type=int, default=48, help="patches per frame")
-    ap.add_argument("--updates", type=int, default=VoConfig.updates,
-                    help="front end + solver rounds per frame (default %(default)s)")
-    ap.add_argument("--confidence-power", type=float, default=None,
-                    help="solver weight = front-end confidence ** this (default: the front "
-                         "end's own, learned 3, KLT 1)")
+    add_tracking_args(ap)
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
     ap.add_argument("--json", help="also write the summary here")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
@@ -65,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
 
     torch.set_num_threads(args.threads)
-    config = VoConfig(window=args.window, patches_per_frame=args.patches, updates=args.updates,
-                      confidence_power=args.confidence_power)
+    config = tracking_config(args, window=args.window)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size)
     if args.data is None:
