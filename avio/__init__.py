@@ -1,7 +1,9 @@
 """avio: monocular visual-inertial odometry with learned front ends and online continual learning.
 
-Data flows one way: ``avio.data`` → front end (``avio.learning``) → back end (``avio.backend``,
-``avio.factors``) → feedback losses (``avio.learning``); ``avio.vio`` orchestrates.
+Layers, from the ground up (docs/architecture.md; import-linter contracts in pyproject.toml):
+``errors``/``io_utils``/``timing``, ``config_io``, ``geometry``, ``data``, ``imu``, ``factors``,
+``backend``, ``learning``, ``frontend``, ``vio``, ``eval``, ``cli``, ``commands``. A module imports
+only from its own layer or below.
 """
 
 __version__ = "0.1.0"

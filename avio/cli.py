@@ -1,4 +1,12 @@
-"""Shared plumbing of the command-line scripts."""
+"""Shared plumbing of the command-line scripts.
+
+Conventions every command follows (docs/conventions.md, "Command line"):
+``--data PATH ...`` the input sequences, ``--frontend NAME ...`` the front ends (``learned``,
+``klt``, ``oracle``), ``--json PATH`` also write the result as JSON there, ``--config FILE`` a
+YAML run config (``configs/``) whose values the options given on the command line override,
+``--print-config`` print the resolved config and stop. Input errors end as one
+``error: <file>: <problem>`` line and exit code 2.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +16,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from avio.errors import AvioError
+
+_UNSET = object()
 
 if TYPE_CHECKING:  # the scripts' --help stays free of the torch import
     from avio.vio.visual_odometry import VoConfig
@@ -20,6 +30,34 @@ def run_main(main: Callable[[], int]) -> int:
     except AvioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def add_config_args(parser: argparse.ArgumentParser) -> None:
+    """``--config FILE`` and ``--print-config``, the same in every script that has a config."""
+    parser.add_argument("--config", metavar="FILE",
+                        help="YAML run config (see configs/); options given here override it")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the resolved config as YAML and stop")
+
+
+def parse_given(parser: argparse.ArgumentParser, argv: list[str] | None
+                ) -> tuple[argparse.Namespace, set[str]]:
+    """Parse ``argv``, and say which options it gave explicitly (they override a config file).
+
+    Options left out keep their parser defaults in the namespace, for scripts without a file.
+    """
+    args = parser.parse_args(argv)
+    probe = argparse.Namespace(**{k: _UNSET for k in vars(args)})
+    parser.parse_args(argv, namespace=probe)  # defaults are not applied over set attributes
+    return args, {k for k, v in vars(probe).items() if v is not _UNSET}
+
+
+def print_config(config: object) -> int:
+    """Print ``config`` as YAML (for ``--print-config``); returns exit code 0."""
+    from avio.config_io import config_yaml
+
+    print(config_yaml(config), end="")
+    return 0
 
 
 def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: str) -> None:

@@ -52,3 +52,7 @@ class SolverError(AvioError):
 
 class ConfigError(AvioError):
     """Invalid configuration or command-line combination."""
+
+
+class SamplingError(AvioError):
+    """Too few usable samples in one example (patch centres, edges): a trainer draws another."""

@@ -5,12 +5,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from avio.errors import ConfigError
+
 
 def sample_times(fn: Callable[[], object], repeats: int, warmup: int = 1
                  ) -> tuple[list[float], list[float]]:
     """Wall and process-CPU milliseconds of ``repeats`` calls of ``fn`` after ``warmup`` calls."""
     if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+        raise ConfigError(f"repeats must be >= 1, got {repeats}")
     for _ in range(warmup):
         fn()
     wall, cpu = [], []

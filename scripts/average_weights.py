@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import _bootstrap  # noqa: F401
 
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(a.weights) < 2:
         p.error("give at least two weight files")
     net = average_frontends(a.weights)
-    name = a.phase_name or "average of " + ", ".join(a.weights)
+    name = a.phase_name or "average of " + ", ".join(Path(w).name for w in a.weights)
     info = average_lineage(a.weights, name)
     export_weights(net, a.out, info)
     print(f"wrote {a.out}: mean of {len(a.weights)} files, total_steps {info['total_steps']}")

@@ -1,7 +1,7 @@
 """Visual-odometry benchmark table: ATE (Sim(3)) and speed per sequence and front end.
 
 python scripts/eval_odometry.py --data ../shared/data/euroc/MH_01_easy_frames_100-699 \
-    /work/synth_eval/* --frontend learned klt --json outputs/eval_odometry.json
+    data/synth_eval/* --frontend learned klt --json outputs/eval_odometry.json
 
 Each (sequence, front end, seed) run also leaves its TUM trajectory in --out. Every run with
 ground truth also checks the front end's matches against the true poses (epipolar distance of
@@ -40,6 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--mode", choices=("vo", "vio"), default="vo",
+                   help="vo: visual only (Sim(3)); vio: visual-inertial (also SE(3))")
+    p.add_argument("--backend", choices=("gtsam", "torch"), default="gtsam", help="vio only")
+    p.add_argument("--imu-bias", choices=("learned", "random-walk"), default="learned",
+                   help="vio only")
     p.add_argument("--seeds", type=int, nargs="+", default=[VoConfig.seed],
                    help="random seeds of the patch choice; one run each (default %(default)s)")
     a = p.parse_args(argv)
@@ -47,8 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from avio.data import open_sequence
+    from avio.eval.odometry import evaluate_run, save_trajectory
     from avio.io_utils import atomic_write_text
-    from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
+    from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
+    from avio.vio.visual_inertial import VioConfig
 
     torch.set_num_threads(a.threads)
     rows = []
@@ -64,21 +71,28 @@ def main(argv: list[str] | None = None) -> int:
             fe = make_frontend(name, a.weights if learned else None,
                                a.iterations if learned else 1, seq=seq,
                                input_size=a.input_size if learned else None)
-            res = run_visual_odometry(seq, fe, config, a.max_frames, record_edges=True)
+            if a.mode == "vio":
+                vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
+                                 backend=a.backend, imu_bias=a.imu_bias)
+                res = run_visual_inertial(seq, fe, vcfg, a.max_frames, record_edges=True)
+            else:
+                res = run_visual_odometry(seq, fe, config, a.max_frames, record_edges=True)
             ev = evaluate_run(res, seq) or {}
         stem = labels[data].replace("/", "_") + f"_{name}"
         stem += f"_seed{seed}" if len(a.seeds) > 1 else ""
         traj = save_trajectory(res, Path(a.out) / f"{stem}.txt")
-        row = {"sequence": labels[data], "frontend": name, "seed": seed,
+        row = {"sequence": labels[data], "frontend": name, "seed": seed, "mode": a.mode,
                "frames": res["frames"],
                "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
                "network_input_size": getattr(fe, "input_size", None)}
         if ev:
             row.update(ate_sim3_m=ev["ate_sim3"]["rmse"], scale=ev["ate_sim3"]["scale"],
-                       path_m=ev["groundtruth_path_m"])
+                       ate_se3_m=ev["ate_se3"]["rmse"], path_m=ev["groundtruth_path_m"])
             if "rpe_1m_sim3" in ev:
                 row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
             row["epipolar"] = ev["epipolar"]
+        if a.mode == "vio":
+            row.update(init=res["init"], reinitialisations=len(res["reinitialisations"]))
         rows.append(row)
         print(json.dumps(row), file=sys.stderr)
     summary = summarize_seeds(rows)
@@ -86,25 +100,28 @@ def main(argv: list[str] | None = None) -> int:
            "summary": summary}
     text = json.dumps(out, indent=2)
     print(text)
-    print("\n| sequence | front end | seed | ATE Sim(3) m | RPE 1 m | epipolar median px | "
-          "within 1 px | frames/s |", file=sys.stderr)
-    print("|---|---|---|---|---|---|---|---|", file=sys.stderr)
+    print("\n| sequence | front end | seed | ATE Sim(3) m | ATE SE(3) m | RPE 1 m | "
+          "epipolar median px | within 1 px | frames/s |", file=sys.stderr)
+    print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
     nan = float("nan")
     for r in rows:
         epi = r.get("epipolar", {})
         print(f"| {r['sequence']} | {r['frontend']} | {r['seed']} | "
-              f"{r.get('ate_sim3_m', nan):.4f} | {r.get('rpe_1m_sim3_m', nan):.4f} | "
+              f"{r.get('ate_sim3_m', nan):.4f} | {r.get('ate_se3_m', nan):.4f} | "
+              f"{r.get('rpe_1m_sim3_m', nan):.4f} | "
               f"{epi.get('median_px', nan):.3f} | {epi.get('within_1px', nan):.3f} | "
               f"{r['fps']:.2f} |", file=sys.stderr)
     if len(a.seeds) > 1:
-        print(f"\n| sequence | front end | median ATE of {len(a.seeds)} m | min | max | "
-              "median epipolar px |", file=sys.stderr)
-        print("|---|---|---|---|---|---|", file=sys.stderr)
+        print(f"\n| sequence | front end | median ATE Sim(3) of {len(a.seeds)} m | min | max | "
+              "median ATE SE(3) m | min | max | median epipolar px |", file=sys.stderr)
+        print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
         for r in summary:
             epi = r["epipolar_median_px"]
             print(f"| {r['sequence']} | {r['frontend']} | {r['ate_sim3_median_m']:.4f} | "
                   f"{r['ate_sim3_min_m']:.4f} | {r['ate_sim3_max_m']:.4f} | "
-                  f"{nan if epi is None else epi:.3f} |", file=sys.stderr)
+                  f"{r['ate_se3_median_m']:.4f} | {r['ate_se3_min_m']:.4f} | "
+                  f"{r['ate_se3_max_m']:.4f} | {nan if epi is None else epi:.3f} |",
+                  file=sys.stderr)
     if a.json:
         atomic_write_text(a.json, text + "\n")
     return 0
@@ -132,6 +149,9 @@ def summarize_seeds(rows: list[dict]) -> list[dict]:
         out.append({"sequence": seq, "frontend": fe, "runs": len(v),
                     "ate_sim3_median_m": statistics.median(v), "ate_sim3_min_m": min(v),
                     "ate_sim3_max_m": max(v),
+                    "ate_se3_median_m": statistics.median(r["ate_se3_m"] for r in runs),
+                    "ate_se3_min_m": min(r["ate_se3_m"] for r in runs),
+                    "ate_se3_max_m": max(r["ate_se3_m"] for r in runs),
                     "epipolar_median_px": statistics.median(epi) if epi else None})
     return out
 

@@ -15,10 +15,9 @@ import _bootstrap  # noqa: F401
 import torch
 
 from avio.errors import AvioError, ConfigError
-from avio.imu.evaluation import time_preintegration
+from avio.eval.imu_bias import evaluate_bias_models, time_preintegration
 from avio.imu.params import ImuParams
 from avio.io_utils import atomic_write_text
-from avio.learning.imu_loss import evaluate_bias_models
 
 MODELS = ("zero", "constant", "learned", "learned_recursive", "oracle")
 
@@ -35,14 +34,16 @@ def _sequences(paths: list[str]) -> list[Path]:
     return seqs
 
 
-def _write_json(path: Path, data: dict) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2))
+def _write_json(path: Path | None, data: dict) -> None:
+    if path is not None:
+        atomic_write_text(path, json.dumps(data, indent=2))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", nargs="+", required=True, help="sequence folders or their parent")
-    ap.add_argument("--json", required=True, type=Path, help="output JSON")
+    ap.add_argument("--json", type=Path, metavar="PATH",
+                    help="also write the results here (updated after every sequence)")
     ap.add_argument("--interval", type=float, default=0.1, help="keyframe interval (s)")
     ap.add_argument("--const-seconds", type=float, default=10.0,
                     help="seconds used to fit the constant bias")
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         seqs = _sequences(args.data)
         results: dict = {"settings": {k: v for k, v in vars(args).items() if k != "json"}}
-        results["settings"]["json"] = str(args.json)
+        results["settings"]["json"] = None if args.json is None else str(args.json)
         results["sequences"] = {}
         for seq in seqs:
             t0 = time.perf_counter()

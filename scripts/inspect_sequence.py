@@ -1,6 +1,7 @@
 """Summarise a sequence (ASL folder or ROS1 bag): frames, rates, camera, ground truth.
 
-python scripts/inspect_sequence.py PATH [--calib FILE] [--groundtruth FILE] [--json]
+python scripts/inspect_sequence.py PATH [--calib FILE] [--groundtruth FILE] [--json [PATH]]
+python scripts/inspect_sequence.py --data PATH ...
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import _bootstrap  # noqa: F401
 
 from avio.data import open_sequence
 from avio.errors import AvioError
+from avio.io_utils import atomic_write_text
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -26,15 +28,20 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("path", help="ASL sequence folder (containing mav0) or ROS1 .bag")
+    ap.add_argument("path", nargs="?", help="ASL sequence folder (containing mav0) or ROS1 .bag")
+    ap.add_argument("--data", help="the same as PATH (the option every script takes)")
     ap.add_argument("--calib", help="cam0 sensor.yaml or Kalibr camchain.yaml (needed for bags)")
     ap.add_argument("--camera-model", choices=("radtan", "equidistant"), help="distortion model")
     ap.add_argument("--groundtruth", help="ground truth: ASL data.csv or TUM .txt")
     ap.add_argument("--imu-calib", help="IMU noise YAML (default: found beside the data)")
     ap.add_argument("--resize", type=parse_size, help="output size WIDTHxHEIGHT")
     ap.add_argument("--max-imu-gap", type=float, default=0.05, help="seconds (default 0.05)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--json", nargs="?", const="-", metavar="PATH",
+                    help="print one JSON object; with PATH write it there instead")
     args = ap.parse_args(argv)
+    if (args.path is None) == (args.data is None):
+        ap.error("give the sequence once: PATH or --data PATH")
+    args.path = args.path or args.data
     try:
         with open_sequence(
             args.path,
@@ -49,8 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     except AvioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
+    if args.json == "-":
         print(json.dumps(info))
+    elif args.json:
+        atomic_write_text(args.json, json.dumps(info, indent=2) + "\n")
+        print(format_summary(info))
     else:
         print(format_summary(info))
     return 0

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.backend.window import save_window
+from avio.data.csv_io import read_groundtruth
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window, windows_from_sequence
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = ["windows", "max_trans_diff_m", "max_rot_diff_rad", "max_vel_diff_mps", "max_bias_diff",
@@ -24,6 +25,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra", [["--mode", "learned", "--marginalized"],
                                    ["--mode", "random_walk"]])
 def test_script_writes_summary_with_small_differences(tmp_path: Path, extra: list[str]) -> None:
@@ -38,6 +40,7 @@ def test_script_writes_summary_with_small_differences(tmp_path: Path, extra: lis
     assert s["gtsam_ms_median"] > 0 and s["torch_backward_ms_median"] > 0
 
 
+@pytest.mark.slow
 def test_script_reads_recorded_windows_and_rejects_bad_files(tmp_path: Path) -> None:
     files = []
     for seed in (0, 1):
@@ -56,6 +59,7 @@ def test_script_reads_recorded_windows_and_rejects_bad_files(tmp_path: Path) -> 
     assert p.returncode == 2 and "bad.npz" in p.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.realdata
 def test_script_on_a_real_sequence(tmp_path: Path, mh01: Path) -> None:
     out = tmp_path / "mh01.json"
@@ -69,9 +73,6 @@ def test_script_on_a_real_sequence(tmp_path: Path, mh01: Path) -> None:
 
 
 def test_windows_follow_the_sequence_ground_truth(mh01: Path) -> None:
-    from avio.backend.synthetic_windows import windows_from_sequence
-    from avio.data.csv_io import read_groundtruth
-
     ws = windows_from_sequence(mh01, 2, WindowPreset(4, 4, 2))
     gt = read_groundtruth(mh01 / "mav0" / "state_groundtruth_estimate0" / "data.csv")
     for w in ws:

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from avio.backend.compare import compare_window
 from avio.backend.gtsam_window import build_graph, graph_cost, prior_container, solve_window
 from avio.backend.marginalization import marginalize_oldest
 from avio.backend.problem import SolveConfig
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.backend.torch_ba import TorchWindow, window_cost, window_gauss_newton
 from avio.errors import ConfigError
+from avio.eval.solver_compare import compare_window
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 
 SMALL = WindowPreset(5, 8, 4)
 TOL = 1e-6

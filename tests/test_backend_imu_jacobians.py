@@ -13,11 +13,11 @@ from avio.backend.imu_jacobians import (
     imu_terms,
     pose_prior_term,
 )
-from avio.backend.keys import B, V, X
 from avio.backend.problem import imu_params
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.backend.torch_ba import combined_covariance
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.factors.bias_prior import bias_prior_factor
+from avio.factors.keys import B, V, X
 from avio.geometry import se3
 from avio.geometry.se3 import pose_to_gtsam
 from avio.imu.preintegration import preintegrate

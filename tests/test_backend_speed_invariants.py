@@ -13,12 +13,21 @@ import numpy as np
 import pytest
 import torch
 
-from avio.backend.gtsam_window import build_graph, solve_window, visual_problem
-from avio.backend.keys import D, X
+from avio.backend.gtsam_window import (
+    build_graph,
+    gauss_newton,
+    graph_cost,
+    solve_window,
+    visual_problem,
+    window_from_values,
+)
 from avio.backend.marginalization import marginalize_oldest
 from avio.backend.problem import SolveConfig
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
-from avio.factors.reprojection import VisualSchur
+from avio.backend.visual_schur import VisualSchur
+from avio.errors import ConfigError
+from avio.eval.profiling import profile_preset, time_call
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
+from avio.factors.keys import D, X
 from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate
 
@@ -115,8 +124,6 @@ def test_padded_steps_anywhere_are_identity_steps() -> None:
 
 def test_both_paths_on_one_built_graph_keep_their_own_damping() -> None:
     """The damping factors are cached per path (the fast path leaves the depths out)."""
-    from avio.backend.gtsam_window import gauss_newton, window_from_values
-
     cfg = SolveConfig(mode="learned")
     w = make_synthetic_window(12, SMALL)
     built = build_graph(w, cfg)
@@ -128,20 +135,16 @@ def test_both_paths_on_one_built_graph_keep_their_own_damping() -> None:
 
 
 def test_profiling_reports_every_part_and_rejects_bad_repeats() -> None:
-    from avio.backend.profiling import profile_preset, time_call
-
     out = profile_preset("tiny", SolveConfig(mode="learned"), repeats=1, reference=True)
     assert {"gtsam step", "gtsam step (reference)", "torch GN forward",
             "torch GN backward"} <= set(out)
     assert all(t.wall_ms > 0 and t.cpu_ms >= 0 for t in out.values())
-    with pytest.raises(ValueError, match="repeats"):
+    with pytest.raises(ConfigError, match="repeats"):
         time_call(lambda: None, 0)
 
 
 @pytest.mark.parametrize("mode", ["visual", "learned", "random_walk"])
 def test_batched_cost_equals_the_custom_factor_graph_error(mode: str) -> None:
-    from avio.backend.gtsam_window import graph_cost
-
     cfg = SolveConfig(mode=mode, n_fixed=2)
     w = make_synthetic_window(14, SMALL)
     built = build_graph(w, cfg)

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from avio.backend.synthetic_windows import (
+from avio.backend.torch_ba import visual_cost, visual_gauss_newton
+from avio.backend.visual_terms import linearize_edges
+from avio.eval.synthetic_windows import (
     PRESETS,
     WindowPreset,
     ground_truth_of,
     make_synthetic_window,
 )
-from avio.backend.torch_ba import visual_cost, visual_gauss_newton
-from avio.backend.visual_terms import linearize_edges
 from avio.geometry import se3
 from avio.geometry.projection import reproject
 

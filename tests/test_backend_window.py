@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from avio.backend.gtsam_window import make_pim
 from avio.backend.marginalization import drop_oldest
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
-from avio.backend.window import MarginalPrior, load_window, save_window
+from avio.backend.window import MarginalPrior, load_window, merge_out_keyframe, save_window
 from avio.errors import DataError
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 
 SMALL = WindowPreset(4, 5, 3)
 
@@ -91,9 +92,6 @@ def test_drop_oldest_reindexes_consistently() -> None:
 
 
 def test_merge_out_keyframe_re_preintegrates_the_raw_samples() -> None:
-    from avio.backend.gtsam_window import make_pim
-    from avio.backend.window import merge_out_keyframe
-
     w = make_synthetic_window(5, WindowPreset(5, 4, 3))
     m = merge_out_keyframe(w, 2)
     assert m.n_frames == 4 and m.imu_acc.shape[0] == 3

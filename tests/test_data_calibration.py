@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.asl import T_BS, sensor_yaml
 from scipy.spatial.transform import Rotation
-from test_data_fixtures import T_BS, sensor_yaml
 
 from avio.data.calibration import (
     read_camera_calibration,

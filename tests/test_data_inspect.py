@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_data_fixtures import make_asl
+from helpers.asl import make_asl
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "inspect_sequence.py"

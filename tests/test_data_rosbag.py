@@ -7,12 +7,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers.asl import copy_euroc_excerpt, make_asl
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_typestore
-from test_data_fixtures import copy_euroc_excerpt, make_asl
 
 from avio.data import open_sequence
 from avio.data.csv_io import read_imu_csv
+from avio.data.rosbag import _image_array
 from avio.errors import CalibrationError, DataError, TimestampError
 
 TS = get_typestore(Stores.ROS1_NOETIC)
@@ -133,8 +134,6 @@ def test_bag_errors(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("encoding", ["mono8", "mono16", "bgr8", "rgb8"])
 def test_image_encodings(tmp_path: Path, encoding: str) -> None:
-    from avio.data.rosbag import _image_array
-
     gray = np.random.default_rng(0).integers(0, 256, (6, 10), dtype=np.uint8)
     if encoding == "mono8":
         img, want = gray, gray

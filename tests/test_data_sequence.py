@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from test_data_fixtures import FRAME_DT_NS, T0_NS, make_asl, textured_image
+from helpers.asl import FRAME_DT_NS, T0_NS, make_asl, textured_image
 
 from avio.data import open_sequence
 from avio.data.csv_io import read_imu_csv

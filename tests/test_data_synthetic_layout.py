@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import EUROC_MH01, require
+from helpers import EUROC_MH01, require
 
 from avio.data import open_sequence
 from avio.data.csv_io import read_groundtruth, read_imu_csv

@@ -6,29 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.trajectories import spiral, transformed
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
 
 from avio.data.csv_io import read_groundtruth
 from avio.errors import ConfigError
 from avio.eval.metrics import EvaluationError, ate, rpe
-from avio.eval.trajectory import Trajectory
-
-
-def spiral(n: int = 400) -> Trajectory:
-    """A 20 s, 3-D, non-degenerate ground truth at 20 Hz."""
-    t = np.arange(n, dtype=np.int64) * 50_000_000 + 1_000_000_000_000
-    s = np.linspace(0, 4 * np.pi, n)
-    p = np.stack([3 * np.cos(s), 2 * np.sin(s), 0.3 * s + 0.2 * np.sin(3 * s)], 1)
-    R = Rotation.from_rotvec(np.stack([0.1 * np.sin(s), 0.2 * np.cos(s), s], 1)).as_matrix()
-    return Trajectory(t, p, R)
-
-
-def transformed(gt: Trajectory, seed: int, scale: float = 1.0) -> tuple:
-    rot = Rotation.random(random_state=seed).as_matrix()
-    trans = np.random.default_rng(seed).normal(size=3) * 5
-    return gt.t_ns, scale * gt.p_wb @ rot.T + trans, rot @ gt.R_wb
 
 
 @settings(max_examples=10, deadline=None)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from test_eval_metrics import spiral, transformed
+from helpers.trajectories import spiral, transformed
 
 from avio.eval.plot import plot_trajectory
 from avio.eval.trajectory import Trajectory

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,6 @@ from avio.eval.trajectory import read_tum, write_tum
 @settings(max_examples=25, deadline=None)
 @given(st.integers(1, 30), st.integers(0, 2**32 - 1), st.integers(0, 2 * 10**18))
 def test_round_trip(n: int, seed: int, t0: int) -> None:
-    import tempfile
-
     rng = np.random.default_rng(seed)
     t = t0 + np.cumsum(rng.integers(1, 10**8, n)).astype(np.int64)
     p = rng.normal(size=(n, 3)) * 10

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avio import _cpp
+from avio.errors import ConfigError
 from avio.factors.bias_prior import bias_prior_factor, bias_prior_whitened
 
 KEY = gtsam.symbol("b", 3)
@@ -60,7 +61,7 @@ def test_kernel_batched_and_whitened() -> None:
         _cpp.bias_prior(b, b_hat, np.array([0.1, 0, 0.1, 0.1, 0.1, 0.1]))
     with pytest.raises(ValueError, match="rows"):
         _cpp.bias_prior(b, b_hat[:3], s)
-    with pytest.raises(ValueError, match="sigmas"):
+    with pytest.raises(ConfigError, match="sigmas"):
         bias_prior_factor(KEY, np.zeros(3), np.zeros(3), -1.0, 0.1)
 
 

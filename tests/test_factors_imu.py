@@ -6,16 +6,22 @@ import gtsam
 import numpy as np
 import pytest
 import torch
-from conftest import EUROC_IMU_GT, require
+from helpers import EUROC_IMU_GT, require
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avio.data.csv_io import read_imu_csv, read_imu_noise
-from avio.factors.imu import combined_imu_factor, imu_factor, make_pim, to_constant_bias
+from avio.factors.imu import (
+    combined_imu_factor,
+    combined_pim_from_samples,
+    imu_factor,
+    pim_from_samples,
+    to_constant_bias,
+)
 from avio.geometry import so3
 from avio.imu.params import ImuParams
-from avio.imu.preintegration import preintegrate_samples
-from avio.imu.residuals import imu_residual, residual_covariance
+from avio.imu.preintegration import intervals_from_samples, preintegrate, preintegrate_samples
+from avio.imu.residuals import combined_residual_covariance, imu_residual, residual_covariance
 
 X, V, Bk = (lambda i, c=c: gtsam.symbol(c, i) for c in "xvb")
 
@@ -50,7 +56,7 @@ def test_torch_residual_equals_gtsam_factor_errors(real_imu, seed: int, n: int) 
     b_g = torch.tensor(bg + rng.normal(size=3) * 0.005)[None]
     r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, b_a, b_g, params.gravity)[0].numpy()
 
-    pim = make_pim(seg, ba, bg, params)
+    pim = pim_from_samples(seg, ba, bg, params)
     f = imu_factor(X(0), V(0), X(1), V(1), Bk(0), pim)
     bias = to_constant_bias((b_a[0].numpy(), b_g[0].numpy()))
     args = (_pose(R_i, p_i), v_i[0].numpy(), _pose(R_j, p_j), v_j[0].numpy())
@@ -75,7 +81,7 @@ def test_factor_error_is_whitened_torch_residual(real_imu) -> None:
     r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, zt, zt, params.gravity)[0].numpy()
     C = residual_covariance(pre)[0].numpy()
     expected = 0.5 * r @ np.linalg.solve(C, r)
-    f = imu_factor(X(0), V(0), X(1), V(1), Bk(0), make_pim(seg, z, z, params))
+    f = imu_factor(X(0), V(0), X(1), V(1), Bk(0), pim_from_samples(seg, z, z, params))
     values = gtsam.Values()
     values.insert(X(0), _pose(R_i, p_i))
     values.insert(V(0), v_i[0].numpy())
@@ -101,19 +107,15 @@ def test_params_pin_the_component_wise_chart_and_densities() -> None:
 def test_builders_reject_short_or_unordered_samples(real_imu) -> None:
     imu, params = real_imu
     with pytest.raises(ValueError, match="at least 2"):
-        make_pim(imu.slice(0, 1), np.zeros(3), np.zeros(3), params)
+        pim_from_samples(imu.slice(0, 1), np.zeros(3), np.zeros(3), params)
     bad = imu.slice(0, 3)
     bad = type(bad)(bad.t_ns[::-1].copy(), bad.gyro, bad.acc)
     with pytest.raises(ValueError, match="increase"):
-        make_pim(bad, np.zeros(3), np.zeros(3), params)
+        pim_from_samples(bad, np.zeros(3), np.zeros(3), params)
 
 
 def test_combined_covariance_matches_gtsam(real_imu) -> None:
     """The 15x15 random-walk covariance and the CombinedImuFactor noise, in torch."""
-    from avio.factors.imu import make_combined_pim
-    from avio.imu.preintegration import intervals_from_samples, preintegrate
-    from avio.imu.residuals import combined_residual_covariance
-
     imu, params = real_imu
     segs = [imu.slice(s, s + n + 1) for s, n in [(100, 1), (4000, 20), (9000, 40)]]
     rng = np.random.default_rng(2)
@@ -125,7 +127,7 @@ def test_combined_covariance_matches_gtsam(real_imu) -> None:
     torch.testing.assert_close(pre.cov, plain.cov, rtol=0, atol=0)  # same 9x9 output
     R = combined_residual_covariance(pre)
     for i, seg in enumerate(segs):
-        pim = make_combined_pim(seg, (ba[i], bg[i]), params)
+        pim = combined_pim_from_samples(seg, (ba[i], bg[i]), params)
         C = pim.preintMeasCov()
         assert np.abs(pre.cov_combined[i].numpy() - C).max() <= 1e-9 * np.abs(C).max()
         RC = pim.residualCovariance()

@@ -9,9 +9,9 @@ import torch
 
 from avio import _cpp
 from avio.backend.gtsam_window import insert_states, visual_problem
-from avio.backend.keys import D, X
-from avio.backend.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.backend.visual_terms import linearize_edges
+from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
+from avio.factors.keys import D, X
 from avio.factors.reprojection import ReprojectionCache, patch_factor, reprojection_terms
 
 SMALL = WindowPreset(5, 8, 4)

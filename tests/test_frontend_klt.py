@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_learning_flow_data import write_plane_sequence
+from helpers.plane import write_plane_sequence
 
 from avio.frontend.edges import PatchSet
 from avio.frontend.klt import MIN_CONF, KltFrontend
+from avio.geometry.projection import reproject
 from avio.learning.flow_data import ClipDataset, find_sequences
-from avio.learning.pretrain import transform_points
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +29,8 @@ def _edges(clip, klt: KltFrontend):  # noqa: ANN001, ANN202
     patches = PatchSet(torch.zeros(30, dtype=torch.long), uv, inv_d)
     ep = torch.arange(30).repeat(2)
     ed = torch.tensor([1] * 30 + [2] * 30)
-    gt, _, _ = transform_points(clip.R_wb, clip.t_wb, clip.T_bc, clip.intrinsics, uv[ep],
-                                inv_d[ep], torch.zeros(60, dtype=torch.long), ed)
+    gt, _ = reproject(clip.R_wb, clip.t_wb, clip.T_bc, clip.intrinsics, uv[ep], inv_d[ep],
+                      torch.zeros(60, dtype=torch.long), ed)
     return patches, ep, ed, gt
 
 

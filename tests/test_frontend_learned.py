@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_learning_flow_data import write_plane_sequence
+from helpers.plane import write_plane_sequence
 
+from avio.eval.frontend import EvalProtocol, evaluate
 from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
-from avio.learning.checkpoint import export_weights
+from avio.learning.checkpoint import default_weights_path, export_weights
+from avio.learning.flow_data import find_sequences
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,6 +61,7 @@ def test_delta_is_scaled_to_full_resolution() -> None:
     torch.testing.assert_close(edges.target_uv - init, torch.tensor([[8.0, -4.0]] * 3))
 
 
+@pytest.mark.slow
 def test_eval_script_reports_both_frontends(tmp_path: Path) -> None:
     write_plane_sequence(tmp_path / "data" / "s", n_frames=6, seed=7, width=192, height=128)
     cfg = FrontendConfig("tiny", 192, 128, 8, 16, 24, 32, 12, 500)
@@ -84,10 +87,6 @@ def test_eval_script_reports_both_frontends(tmp_path: Path) -> None:
 
 def test_shipped_weights_halve_the_error_on_an_unseen_scene(tmp_path: Path) -> None:
     """The shipped predictor on a textured plane (a scene type never used in training)."""
-    from avio.frontend.evaluate import EvalProtocol, evaluate
-    from avio.learning.checkpoint import default_weights_path
-    from avio.learning.flow_data import find_sequences
-
     if not default_weights_path().is_file():
         pytest.skip("shipped weights not exported yet")
     write_plane_sequence(tmp_path / "s", n_frames=6, seed=11, width=376, height=240)

@@ -7,10 +7,11 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import EUROC_IMU_GT, load_script, require
+from helpers import EUROC_IMU_GT, load_script, require
 
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
-from avio.imu import evaluation as ev
+from avio.errors import EvaluationError
+from avio.eval import imu_bias as ev
 from avio.imu.params import ImuParams
 
 SEQ = "V1_02_medium"
@@ -21,6 +22,7 @@ def seq():  # noqa: ANN201
     return require(EUROC_IMU_GT / SEQ)
 
 
+@pytest.mark.slow
 def test_imu_eval_script_on_a_short_slice(seq, tmp_path, capsys) -> None:
     torch.manual_seed(0)
     out = tmp_path / "r" / "imu_eval.json"
@@ -45,6 +47,7 @@ def test_imu_eval_script_on_a_short_slice(seq, tmp_path, capsys) -> None:
     assert not list(out.parent.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_constant_fit_recovers_the_dataset_bias(seq) -> None:
     mav = seq / "mav0"
     imu = read_imu_csv(mav / "imu0" / "data.csv")
@@ -68,7 +71,7 @@ def test_derived_velocity_matches_the_ground_truth_velocity(seq) -> None:
     np.testing.assert_array_equal(kf_v.t_ns, kf_d.t_ns)
     err = np.sqrt(((kf_v.v - kf_d.v) ** 2).sum(1).mean())
     assert err < 0.01  # m/s
-    with pytest.raises(ValueError, match="keyframes"):
+    with pytest.raises(EvaluationError, match="keyframes"):
         ev.keyframe_states(gt, imu, start_s=1e6)
 
 

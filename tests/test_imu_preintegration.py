@@ -6,7 +6,7 @@ import gtsam
 import numpy as np
 import pytest
 import torch
-from conftest import EUROC_IMU_GT, require
+from helpers import EUROC_IMU_GT, require
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,6 +16,7 @@ from avio.data.types import ImuSamples
 from avio.geometry import so3
 from avio.imu.params import ImuParams
 from avio.imu.preintegration import (
+    _dexp_apply_jacobian,
     intervals_from_samples,
     merge_samples,
     preintegrate,
@@ -238,8 +239,6 @@ def test_bad_inputs_raise() -> None:
 @given(st.sampled_from([1e-9, 1e-6, 3e-3, 9.9e-3, 1.01e-2, 0.3, 1.5, 2.8]),
        st.integers(0, 10_000))
 def test_dexp_jacobian_is_the_exact_derivative(angle: float, seed: int) -> None:
-    from avio.imu.preintegration import _dexp_apply_jacobian
-
     rng = np.random.default_rng(seed)
     axis = rng.normal(size=3)
     theta = torch.tensor(axis / np.linalg.norm(axis) * angle)[None]

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avio.data.types import ImuSamples
-from avio.factors.imu import make_pim
+from avio.factors.imu import pim_from_samples
 from avio.geometry import so3
 from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate, preintegrate_samples
@@ -76,7 +76,7 @@ def test_residual_covariance_is_the_factor_noise_model() -> None:
         seg = _samples(seed, n)
         ba, bg = np.array([0.1, -0.05, 0.02]), np.array([0.01, 0.0, -0.02])
         pre = preintegrate_samples([seg], torch.tensor(ba)[None], torch.tensor(bg)[None], PARAMS)
-        pim = make_pim(seg, ba, bg, PARAMS)
+        pim = pim_from_samples(seg, ba, bg, PARAMS)
         C = residual_covariance(pre)[0].numpy()
         np.testing.assert_allclose(C, pim.residualCovariance(), rtol=0,
                                    atol=1e-12 * np.abs(C).max())

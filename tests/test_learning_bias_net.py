@@ -53,6 +53,7 @@ def test_padding_mask_gives_the_unpadded_prediction() -> None:
     assert (pa[0] - ba[0]).abs().max() > 0  # a trained head does move the bias
 
 
+@pytest.mark.slow
 def test_learns_a_constant_bias_through_the_imu_loss() -> None:
     """Online steps on the IMU loss pull the prediction towards the true bias."""
     torch.manual_seed(2)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from avio.errors import WeightsError
 from avio.learning.checkpoint import (
@@ -44,8 +45,6 @@ def test_bad_weights_raise(tmp_path: Path) -> None:
         load_frontend(junk)
     path = tmp_path / "w.safetensors"
     export_weights(FrontendNet(TINY), path, {})
-    from safetensors.torch import load_file, save_file
-
     tensors = load_file(str(path))
     tensors.pop(next(iter(tensors)))
     meta = {"avio": '{"format": "avio-frontend-v1", "config": ' + __import__("json").dumps(

@@ -2,77 +2,20 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
-from scipy.spatial.transform import Rotation
+from helpers.plane import K_TEST, write_plane_sequence
 
-from avio.errors import DataError, GroundTruthError
+from avio.data.sequence import open_sequence
+from avio.errors import ConfigError, DataError, GroundTruthError
+from avio.geometry.projection import reproject_with_depth
 from avio.learning.flow_data import ClipDataset, find_sequences, load_depth, read_flow_sequence
-from avio.learning.pretrain import transform_points
-
-K_TEST = np.array([120.0, 120.0, 79.5, 47.5])
-PLANE_Z = 3.0  # world plane z = 3 m, seen by a camera looking along +z
-
-
-def _texture(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    t = rng.random((24, 24)).astype(np.float32)
-    t = cv2.resize(t, (512, 512), interpolation=cv2.INTER_CUBIC)
-    return cv2.GaussianBlur(t, (0, 0), 4.0) * 2.0 - 0.5
-
-
-def write_plane_sequence(root: Path, n_frames: int = 8, seed: int = 0, width: int = 160,
-                         height: int = 96) -> Path:
-    """Render a textured plane (world z = 3) seen by a moving camera; write the ASL layout."""
-    rng = np.random.default_rng(seed)
-    tex = _texture(seed)
-    mav0 = root / "mav0"
-    for d in ("cam0/data", "depth0/data", "state_groundtruth_estimate0"):
-        (mav0 / d).mkdir(parents=True, exist_ok=True)
-    T_bc = np.eye(4)
-    T_bc[:3, 3] = [0.02, -0.01, 0.0]
-    fx, fy, cx, cy = K_TEST
-    yaml = (f"sensor_type: camera\nT_BS:\n  cols: 4\n  rows: 4\n  data: {T_bc.ravel().tolist()}\n"
-            f"rate_hz: 20\nresolution: [{width}, {height}]\ncamera_model: pinhole\n"
-            f"intrinsics: [{fx}, {fy}, {cx}, {cy}]\ndistortion_model: radial-tangential\n"
-            "distortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n")
-    (mav0 / "cam0" / "sensor.yaml").write_text(yaml)
-    t0 = 1_000_000_000
-    t_gt = t0 + np.arange(0, (n_frames + 1) * 10) * 5_000_000  # 200 Hz
-    s = (t_gt - t0) * 1e-9
-    pos = np.stack([1.5 * s + 0.02 * np.sin(7 * s + seed), 0.3 * np.sin(3 * s), 0.5 * s], -1)
-    rv = np.stack([0.05 * np.sin(2 * s), 0.04 * np.cos(3 * s) - 0.04, 0.6 * s], -1)
-    quat = Rotation.from_rotvec(rv).as_quat()[:, [3, 0, 1, 2]]
-    rows = np.concatenate([t_gt[:, None], pos, quat, np.zeros((len(s), 9))], 1)
-    with open(mav0 / "state_groundtruth_estimate0" / "data.csv", "w") as fh:
-        fh.write("#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,bw_x,bw_y,bw_z,ba_x,ba_y,ba_z\n")
-        for r in rows:
-            fh.write(f"{int(r[0])}," + ",".join(f"{x:.12f}" for x in r[1:]) + "\n")
-    uu, vv = np.meshgrid(np.arange(width), np.arange(height))
-    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu, float)], -1)
-    lines = []
-    for k in range(n_frames):
-        i = 10 * k + int(rng.integers(0, 3))
-        R_wb = Rotation.from_rotvec(rv[i]).as_matrix()
-        R_wc, t_wc = R_wb @ T_bc[:3, :3], R_wb @ T_bc[:3, 3] + pos[i]
-        r_w = rays @ R_wc.T
-        lam = (PLANE_Z - t_wc[2]) / r_w[..., 2]
-        X = t_wc + lam[..., None] * r_w
-        mx = (X[..., 0] * 100 + 256).astype(np.float32)
-        my = (X[..., 1] * 100 + 256).astype(np.float32)
-        img = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        img8 = np.clip(img * 255, 0, 255).astype(np.uint8)
-        depth_mm = np.clip(lam * 1000.0 + 0.5, 0, 65535).astype(np.uint16)  # ray z = 1
-        name = f"{t_gt[i]}.png"
-        cv2.imwrite(str(mav0 / "cam0" / "data" / name), img8)
-        cv2.imwrite(str(mav0 / "depth0" / "data" / name), depth_mm)
-        lines.append(f"{t_gt[i]},{name}\n")
-    (mav0 / "cam0" / "data.csv").write_text("#timestamp [ns],filename\n" + "".join(lines))
-    return root
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +43,9 @@ def test_gt_reprojection_lands_on_same_texture(plane_seq: Path) -> None:
     src = torch.zeros(4, dtype=torch.long)
     dst = torch.full((4,), 2, dtype=torch.long)
     inv_d = 1.0 / clip.depth[0, uv[:, 1].long(), uv[:, 0].long()]
-    uv2, front, _ = transform_points(clip.R_wb.double(), clip.t_wb.double(), clip.T_bc.double(),
-                                     clip.intrinsics.double(), uv.double(), inv_d.double(), src,
-                                     dst)
+    uv2, front, _ = reproject_with_depth(clip.R_wb.double(), clip.t_wb.double(),
+                                         clip.T_bc.double(), clip.intrinsics.double(), uv.double(),
+                                         inv_d.double(), src, dst)
     assert bool(front.all())
     img0, img2 = clip.images[0].numpy().astype(float), clip.images[2].numpy().astype(float)
     moved = (uv2 - uv.double()).norm(dim=-1)
@@ -136,13 +79,9 @@ def test_bad_inputs_raise(tmp_path: Path, plane_seq: Path) -> None:
         read_flow_sequence(bad)
 
 
+@pytest.mark.slow
 def test_agrees_with_the_shared_reader_on_generated_data(tmp_path: Path) -> None:
     """Images, depth, calibration and frame times equal ``avio.data.sequence.open_sequence``."""
-    import subprocess
-    import sys
-
-    from avio.data.sequence import open_sequence
-
     repo = Path(__file__).resolve().parents[1]
     out = tmp_path / "gen"
     cmd = [sys.executable, str(repo / "scripts" / "make_synthetic.py"), "--out", str(out),
@@ -179,9 +118,9 @@ def test_shrunk_clips_keep_ground_truth_consistent(plane_seq: Path) -> None:
     src = torch.zeros(4, dtype=torch.long)
     dst = torch.full((4,), 2, dtype=torch.long)
     inv_d = 1.0 / clip.depth[0, uv[:, 1].round().long(), uv[:, 0].round().long()]
-    uv2, front, _ = transform_points(clip.R_wb.double(), clip.t_wb.double(), clip.T_bc.double(),
-                                     clip.intrinsics.double(), uv.double(), inv_d.double(), src,
-                                     dst)
+    uv2, front, _ = reproject_with_depth(clip.R_wb.double(), clip.t_wb.double(),
+                                         clip.T_bc.double(), clip.intrinsics.double(), uv.double(),
+                                         inv_d.double(), src, dst)
     assert bool(front.all())
     img0 = clip.images[0].numpy().astype(np.float32)
     img2 = clip.images[2].numpy().astype(np.float32)
@@ -189,5 +128,5 @@ def test_shrunk_clips_keep_ground_truth_consistent(plane_seq: Path) -> None:
         a = cv2.getRectSubPix(img0, (1, 1), (u, v))[0, 0]
         b = cv2.getRectSubPix(img2, (1, 1), (u2, v2))[0, 0]
         assert abs(a - b) < 6.0
-    with pytest.raises(ValueError, match="scale"):
+    with pytest.raises(ConfigError, match="scale"):
         ClipDataset(seqs, 3, 4, scale=(1.5, 0.5))

@@ -14,7 +14,7 @@ def test_encoder_quarter_resolution_and_size_checks() -> None:
     enc = FeatureEncoder(24, 8, "instance")
     out = enc(torch.randn(2, 1, 48, 64))
     assert out.shape == (2, 24, 12, 16)
-    with pytest.raises(ValueError, match="divisible"):
+    with pytest.raises(ConfigError, match="divisible"):
         enc(torch.randn(1, 1, 50, 64))
     with pytest.raises(ValueError, match="B,1,H,W"):
         enc(torch.randn(1, 3, 48, 64))

@@ -7,6 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from avio.errors import ConfigError, SamplingError
 from avio.learning.patchify import (
     bilinear_sample,
     gradient_score,
@@ -69,9 +70,9 @@ def test_gradient_mode_prefers_texture_and_respects_mask() -> None:
     c = select_centers(score, 10, "random", torch.Generator().manual_seed(3), valid)
     assert bool(((c >= 4) & (c < 8)).all())
     assert len({tuple(x) for x in c.tolist()}) == 10  # distinct
-    with pytest.raises(ValueError, match="admissible"):
+    with pytest.raises(SamplingError, match="admissible"):
         select_centers(score, 17, "random", None, valid)
-    with pytest.raises(ValueError, match="mode"):
+    with pytest.raises(ConfigError, match="mode"):
         select_centers(score, 2, "corners")
 
 

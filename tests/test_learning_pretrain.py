@@ -10,23 +10,17 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import load_script
-from test_learning_flow_data import write_plane_sequence
+from helpers import load_script
+from helpers.plane import write_plane_sequence
 
+from avio.geometry.projection import reproject
 from avio.learning.checkpoint import next_phase_name, phase_lineage, read_metadata
+from avio.learning.edge_problem import Perturbation, TrainSettings, build_problem
 from avio.learning.encoder import normalize_image
 from avio.learning.flow_data import ClipDataset, find_sequences
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
 from avio.learning.patchify import gradient_score
-from avio.learning.pretrain import (
-    Perturbation,
-    PretrainConfig,
-    PretrainObjective,
-    TrainSettings,
-    build_problem,
-    run_pretraining,
-    transform_points,
-)
+from avio.learning.pretrain import PretrainConfig, PretrainObjective, run_pretraining
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = FrontendConfig("tiny", 128, 64, 8, 16, 24, 32, 12, 500)
@@ -47,15 +41,15 @@ def test_unperturbed_problem_reprojects_exactly(data: Path) -> None:
     pb = build_problem(clip, score, 12, zero, torch.Generator().manual_seed(0))
     assert pb.patch_frame.shape == (48,) and pb.edge_patch.shape == (48 * 3,)
     assert bool((pb.edge_dst != pb.patch_frame[pb.edge_patch]).all())
-    uv, _, _ = transform_points(pb.R0, pb.t0, clip.T_bc, clip.intrinsics,
-                                pb.patch_uv[pb.edge_patch], pb.d0[pb.edge_patch],
-                                pb.patch_frame[pb.edge_patch], pb.edge_dst)
+    uv, _ = reproject(pb.R0, pb.t0, clip.T_bc, clip.intrinsics, pb.patch_uv[pb.edge_patch],
+                      pb.d0[pb.edge_patch], pb.patch_frame[pb.edge_patch], pb.edge_dst)
     torch.testing.assert_close(uv, pb.gt_uv)
     assert float(pb.gt_valid.float().mean()) > 0.5
     noisy = build_problem(clip, score, 12, TrainSettings(), torch.Generator().manual_seed(0))
     torch.testing.assert_close(noisy.R0[0], clip.R_wb[0])  # the gauge frame stays exact
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_ba", [False, True])
 def test_few_steps_reduce_the_error_on_one_clip(data: Path, use_ba: bool) -> None:
     torch.manual_seed(0)
@@ -79,6 +73,7 @@ def test_few_steps_reduce_the_error_on_one_clip(data: Path, use_ba: bool) -> Non
         assert "rot_err_deg" in last
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_checkpoint(data: Path, tmp_path: Path) -> None:
     cfg = dict(data=(str(data),), out=str(tmp_path / "run"), preset="cpu", clip_len=3,
                crop=(128, 64), checkpoint_every=1, settings=TrainSettings(n_updates=1))
@@ -95,7 +90,7 @@ def test_resume_continues_from_the_checkpoint(data: Path, tmp_path: Path) -> Non
     run_pretraining(PretrainConfig(steps=1, **{**cfg, "out": str(tmp_path / "ft")},
                                    init_weights=str(latest)))
     prog = json.loads((tmp_path / "ft" / "progress.json").read_text())
-    assert prog["steps"] == 1 and prog["init_weights"] == str(latest)
+    assert prog["steps"] == 1 and prog["init_weights"] == latest.name  # outside the repo: the name
     # ... and its weights carry the lineage: the 3 earlier steps, then its own 1
     meta = read_metadata(tmp_path / "ft" / "frontend_latest.safetensors")
     assert [ph["name"] for ph in meta["phases"]] == ["phase1", "phase2"]
@@ -124,6 +119,7 @@ def test_phase_lineage_chains_earlier_phases() -> None:
     assert next_phase_name(skip) == "phase6"
 
 
+@pytest.mark.slow
 def test_torchrun_two_gloo_processes(data: Path, tmp_path: Path) -> None:
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from avio.errors import WeightsError
+from avio.errors import ConfigError, WeightsError
 from avio.learning.checkpoint import export_weights, load_frontend, read_metadata
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
 from avio.learning.weight_average import average_frontends, average_lineage
@@ -59,10 +59,11 @@ def test_mismatched_config_names_the_file(tmp_path: Path) -> None:
     export_weights(FrontendNet(cfg), other, {})
     with pytest.raises(WeightsError, match="other.safetensors"):
         average_frontends([pa, other])
-    with pytest.raises(ValueError, match="at least two"):
+    with pytest.raises(ConfigError, match="at least two"):
         average_frontends([pa])
 
 
+@pytest.mark.slow
 def test_script_writes_loadable_file(tmp_path: Path) -> None:
     pa, pb = _files(tmp_path)
     out = tmp_path / "soup.safetensors"

@@ -9,17 +9,18 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+SLOW = pytest.mark.slow  # the scripts that load torch take 5-15 s each to start
 
 
 @pytest.mark.parametrize("argv", [
-    ["run_sequence.py", "--data", "{bad}"],
+    pytest.param(["run_sequence.py", "--data", "{bad}"], marks=SLOW),
     ["inspect_sequence.py", "{bad}", "--json"],
-    ["imu_eval.py", "--data", "{bad}", "--json", "{tmp}/x.json"],
-    ["compare_solvers.py", "--data", "{bad}", "--json", "{tmp}/x.json"],
-    ["eval_frontend.py", "--data", "{bad}"],
-    ["pretrain.py", "--data", "{bad}", "--out", "{tmp}/run"],
-    ["eval_odometry.py", "--data", "{bad}", "--out", "{tmp}/tr"],
-    ["run_sequence.py", "--data", "{bad}", "--frontend", "klt"],
+    pytest.param(["imu_eval.py", "--data", "{bad}", "--json", "{tmp}/x.json"], marks=SLOW),
+    pytest.param(["compare_solvers.py", "--data", "{bad}", "--json", "{tmp}/x.json"], marks=SLOW),
+    pytest.param(["eval_frontend.py", "--data", "{bad}"], marks=SLOW),
+    pytest.param(["pretrain.py", "--data", "{bad}", "--out", "{tmp}/run"], marks=SLOW),
+    pytest.param(["eval_odometry.py", "--data", "{bad}", "--out", "{tmp}/tr"], marks=SLOW),
+    pytest.param(["run_sequence.py", "--data", "{bad}", "--frontend", "klt"], marks=SLOW),
 ])
 def test_missing_input_is_a_clear_error(tmp_path: Path, argv: list[str]) -> None:
     bad = tmp_path / "no_such_sequence"

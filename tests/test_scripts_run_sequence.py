@@ -9,12 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_script
+from helpers import load_script
 
 from avio.data.synthetic import generate_sequence
 from avio.eval.trajectory import read_tum
 
 REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow  # each test runs the main job or the odometry table as a script
 
 
 @pytest.fixture(scope="module")
@@ -31,22 +33,50 @@ def _run(args: list[str]) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("frontend", ["learned", "klt"])
-def test_run_sequence_writes_trajectory_summary_and_plot(short_seq: Path, tmp_path: Path,
-                                                         frontend: str) -> None:
+def test_run_sequence_vio_writes_metric_trajectory_keyframes_summary(
+        short_seq: Path, tmp_path: Path, frontend: str) -> None:
     out = tmp_path / "out"
     p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--frontend", frontend,
+              "--out", str(out), "--no-progress", "--threads", "1"])
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary == json.loads(p.stdout)
+    assert summary["mode"] == "vio" and summary["backend"] == "gtsam"
+    assert summary["frontend"] == frontend and summary["imu_bias"] == "learned"
+    assert summary["init"]["kind"] == "static" and summary["reinitialisations"] == 0
+    n = summary["tracking"]["frames"]
+    traj = read_tum(out / "trajectory.txt")
+    assert len(traj) == n == 66  # every frame, the ones before initialisation too
+    assert 0 <= summary["ate_rmse_se3_m"] < 0.1  # metric: no scale alignment
+    assert summary["fps"] > 0 and summary["peak_rss_mb"] > 100
+    rows = (out / "keyframes.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,frame,px") and len(rows) > 10
+    assert (out / "config.yaml").read_text().startswith("# ")
+    assert (out / "trajectory.png").stat().st_size > 10_000
+    assert "ATE (SE(3))" in p.stderr and "scale error" in p.stderr
+
+
+def test_run_sequence_vo_mode_keeps_visual_odometry(short_seq: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--mode", "vo",
               "--start", "40", "--max-frames", "25", "--out", str(out), "--no-progress",
               "--threads", "1"])
     assert p.returncode == 0, p.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary == json.loads(p.stdout)
-    assert summary["frontend"] == frontend and summary["tracking"]["frames"] == 25
-    traj = read_tum(out / "trajectory.txt")
-    assert len(traj) == 25
+    assert summary["mode"] == "vo" and summary["tracking"]["frames"] == 25
+    assert len(read_tum(out / "trajectory.txt")) == 25
     ate = summary["metrics"]["ate_sim3"]
     assert ate["n"] == 25 and 0 <= ate["rmse"] < 0.05
-    assert (out / "trajectory.png").stat().st_size > 10_000
-    assert "ATE (Sim(3))" in p.stderr
+
+
+def test_run_sequence_config_file_is_validated(short_seq: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("backend: gtsam\ntracking:\n  patchs_per_frame: 10\n")
+    p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--config", str(bad),
+              "--out", str(tmp_path / "o")])
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines()[-1].startswith("error: ")
+    assert "patchs_per_frame" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_eval_odometry_table(short_seq: Path, tmp_path: Path) -> None:
@@ -84,7 +114,7 @@ def test_eval_odometry_repeats_runs_over_seeds(short_seq: Path, tmp_path: Path) 
     assert (s["ate_sim3_min_m"], s["ate_sim3_max_m"]) == (ates[0], ates[2])
     epi = sorted(r["epipolar"]["median_px"] for r in rows)
     assert s["epipolar_median_px"] == epi[1]
-    assert "median ATE of 3" in p.stderr
+    assert "median ATE Sim(3) of 3" in p.stderr
 
 
 def test_eval_odometry_labels_keep_same_named_sequences_apart(tmp_path: Path) -> None:

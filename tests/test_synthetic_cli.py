@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -56,6 +57,7 @@ def test_layout_is_euroc_asl(tmp_path):
     assert cfg["preset"] == "euroc_like" and cfg["seed"] == 2 and cfg["knobs"]["width"] == 64
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_any_workers(tmp_path):
     kn = dict(TINY, image_noise=2.0, light_change=0.3, exposure_ms=8.0)
     generate_sequence(tmp_path / "a", "tumvi_like", 1.0, seed=4, progress=False, **kn)
@@ -107,8 +109,6 @@ def test_bad_input_raises_config_error(tmp_path):
 def test_every_scene_renders_full_coverage(tmp_path, scene):
     s = generate_sequence(tmp_path / scene, "euroc_like", 0.3, seed=3, progress=False,
                           scene=scene, **TINY)
-    import cv2
-
     mav = tmp_path / scene / "mav0"
     for p in sorted((mav / "depth0" / "data").glob("*.png")):
         d = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
@@ -116,6 +116,7 @@ def test_every_scene_renders_full_coverage(tmp_path, scene):
     assert 20 < s["mean_intensity"] < 230
 
 
+@pytest.mark.slow
 def test_cli_prints_summary(tmp_path):
     out = tmp_path / "cli"
     cmd = [sys.executable, str(REPO / "scripts" / "make_synthetic.py"), "--out", str(out),

@@ -6,13 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
-from avio.data.csv_io import quat_wxyz_to_matrix, read_groundtruth, read_yaml
+from avio.data.csv_io import read_groundtruth, read_yaml
 from avio.data.synthetic import generate_sequence
 from avio.data.synthetic.lighting import bake_lightmaps, layout_faces
 from avio.data.synthetic.render import Renderer
 from avio.data.synthetic.scene import Face, Scene, build_scene
 from avio.data.synthetic.textures import build_atlas, make_seamless, prepare_texture
 from avio.data.types import PinholeCamera
+from avio.geometry.so3_np import quat_wxyz_to_matrix
 
 CAM = PinholeCamera(100.0, 100.0, 79.5, 59.5, 160, 120)
 

@@ -11,9 +11,10 @@ import torch
 from avio.data import open_sequence
 from avio.data.synthetic import generate_sequence
 from avio.errors import ConfigError, GroundTruthError
+from avio.eval.odometry import evaluate_run, save_trajectory
 from avio.eval.trajectory import read_tum
 from avio.frontend.oracle import OracleFrontend
-from avio.vio.run import evaluate_run, make_frontend, run_visual_odometry, save_trajectory
+from avio.vio.run import make_frontend, run_visual_odometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
 
 
@@ -96,6 +97,7 @@ def test_oracle_needs_depth(mh01: Path) -> None:
         OracleFrontend(seq)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.05)])
 def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -> None:
     """Measured 0.014 m (learned, shipped weights) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path."""

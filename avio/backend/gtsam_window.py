@@ -1,6 +1,6 @@
 """GTSAM sliding-window bundle adjustment: build the factor graph of a Window and run GN steps.
 
-Keys X(k), V(k), B(k) per keyframe and D(p) per patch (``avio.backend.keys``). Factors: one
+Keys X(k), V(k), B(k) per keyframe and D(p) per patch (``avio.factors.keys``). Factors: one
 reprojection CustomFactor per patch over the C++ kernel (``avio.factors.reprojection``), an
 ImuFactor per interval preintegrated at the predicted bias plus the learned-bias prior
 (``learned`` mode) or CombinedImuFactor (``random_walk``), the marginalisation prior as a
@@ -29,16 +29,16 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from avio.backend.keys import B, D, V, X
 from avio.backend.problem import SolveConfig, check_window_for, imu_params
+from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import SolverError
 from avio.factors.bias_prior import bias_prior_factor
 from avio.factors.imu import imu_factor
+from avio.factors.keys import B, D, V, X
 from avio.factors.reprojection import (
     ReprojectionCache,
     VisualProblem,
-    VisualSchur,
     reprojection_factors,
     reprojection_terms,
 )
@@ -169,6 +169,16 @@ def prior_container(prior: MarginalPrior) -> gtsam.LinearContainerFactor:
         lin.insert(B(k), gtsam.imuBias.ConstantBias(prior.ba_lin[m], prior.bg_lin[m]))
     H = prior.A.T @ prior.A
     g = prior.A.T @ prior.b
+    if len(blocks) == 3:  # one frame: Jacobian form, re-centred as b - A delta (see below)
+        (k0, _, _), (k1, _, _), (k2, _, _) = blocks
+        A = prior.A
+        jac = gtsam.JacobianFactor(k0, A[:, 0:6], k1, A[:, 6:9], k2, A[:, 9:15], prior.b,
+                                   gtsam.noiseModel.Unit.Create(A.shape[0]))
+        return gtsam.LinearContainerFactor(jac, lin)
+    # A HessianFactor re-centred away from its linearisation point computes its constant as
+    # f - 2 g.delta + delta.H.delta, which cancels to below 0 in rounding when H is large
+    # (IMU-tight priors): GTSAM then finds the augmented system indeterminate. The Jacobian
+    # form above has no such cancellation; the wrapper builds it for up to 3 keys only.
     f = float(prior.b @ prior.b)
     parts = gtsam.GaussianFactorGraph()
     for n, (ki, ci, di) in enumerate(blocks):
@@ -220,6 +230,10 @@ def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.Nonlinear
             pim = make_pim(window, k, combined=True)
             graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1),
                                               pim))
+    if window.zero_velocity is not None:
+        still = gtsam.noiseModel.Isotropic.Sigma(3, config.zero_velocity_sigma)
+        for k in np.nonzero(window.zero_velocity)[0]:
+            graph.add(gtsam.PriorFactorVector(V(int(k)), np.zeros(3), still))
     if config.mode == "learned":
         for k in range(K):
             graph.add(bias_prior_factor(B(k), window.bias_pred_acc[k], window.bias_pred_gyro[k],
@@ -327,15 +341,25 @@ def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.
 
 def _push_hessian(lin: gtsam.GaussianFactorGraph, keys: list[int], S: np.ndarray,
                   y: np.ndarray) -> None:
-    """Add the quadratic 0.5 x^T S x - y^T x over 6-dim ``keys`` as unary + pairwise factors."""
+    """Add the quadratic 0.5 x^T S x - y^T x over 6-dim ``keys`` as ONE HessianFactor.
+
+    Built from unary + pairwise blocks (the wrapper constructs Hessians of up to 3 keys) and
+    combined by ``HessianFactor(GaussianFactorGraph)``: pushed as separate blocks, GTSAM's
+    elimination may meet a clique whose pairwise blocks alone are indefinite and stop with
+    "indeterminate" (seen with an IMU-tight marginalisation prior in the window).
+    """
     n = len(keys)
+    parts = gtsam.GaussianFactorGraph()
     for i in range(n):
         si = slice(6 * i, 6 * i + 6)
-        lin.push_back(gtsam.HessianFactor(keys[i], S[si, si], y[si], 0.0))
+        parts.push_back(gtsam.HessianFactor(keys[i], S[si, si], y[si], 0.0))
         for j in range(i + 1, n):
             sj = slice(6 * j, 6 * j + 6)
-            lin.push_back(gtsam.HessianFactor(keys[i], keys[j], np.zeros((6, 6)), S[si, sj],
-                                              np.zeros(6), np.zeros((6, 6)), np.zeros(6), 0.0))
+            parts.push_back(gtsam.HessianFactor(keys[i], keys[j], np.zeros((6, 6)), S[si, sj],
+                                                np.zeros(6), np.zeros((6, 6)), np.zeros(6),
+                                                0.0))
+    if n:
+        lin.push_back(gtsam.HessianFactor(parts))
 
 
 def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> Window:

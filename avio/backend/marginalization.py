@@ -18,11 +18,12 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from avio.backend.gtsam_window import build_graph
-from avio.backend.keys import B, D, V, X
+from avio.backend.gtsam_window import build_graph, prior_container
 from avio.backend.problem import SolveConfig
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import ConfigError
+from avio.factors.keys import B, D, V, X
+from avio.geometry.se3 import pose_to_gtsam
 
 EIG_FLOOR = 1e-9  # relative eigenvalue floor of the marginal information (gauge directions)
 
@@ -119,7 +120,8 @@ def drop_oldest(window: Window) -> Window:
         target_uv=w.target_uv[keep_e], weight=w.weight[keep_e], intrinsics=w.intrinsics,
         image_size=w.image_size, T_bc=w.T_bc, imu_acc=w.imu_acc[1:], imu_gyro=w.imu_gyro[1:],
         imu_dt=w.imu_dt[1:], imu_mask=w.imu_mask[1:], bias_pred_acc=w.bias_pred_acc[sl],
-        bias_pred_gyro=w.bias_pred_gyro[sl], imu=w.imu, prior=None)
+        bias_pred_gyro=w.bias_pred_gyro[sl], imu=w.imu, prior=None,
+        zero_velocity=None if w.zero_velocity is None else w.zero_velocity[sl])
 
 
 def prior_error(window: Window) -> float:
@@ -127,9 +129,6 @@ def prior_error(window: Window) -> float:
     p = window.prior
     if p is None:
         return 0.0
-    from avio.backend.gtsam_window import prior_container
-    from avio.geometry.se3 import pose_to_gtsam
-
     values = gtsam.Values()
     for k in p.frames:
         k = int(k)

@@ -31,10 +31,13 @@ class SolveConfig:
     first_vel_sigma: float = 0.1  # m/s
     first_bias_acc_sigma: float = 0.1  # random-walk mode
     first_bias_gyro_sigma: float = 0.01
+    zero_velocity_sigma: float = 0.01  # m/s, prior V(k) = 0 on keyframes flagged standing still
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ConfigError(f"unknown solve mode {self.mode!r}, expected one of {MODES}")
+        if not self.zero_velocity_sigma > 0:
+            raise ConfigError("zero_velocity_sigma must be > 0")
         if self.iters < 0 or self.damping < 0:
             raise ConfigError("iters and damping must be >= 0")
 

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 import torch
 
+from avio.backend.gtsam_window import make_pim
 from avio.backend.imu_jacobians import (
     bias_prior_terms,
     imu_information,
@@ -25,11 +27,9 @@ from avio.backend.imu_jacobians import (
     pose_prior_term,
     vector_prior_term,
 )
-from avio.backend.problem import SolveConfig
+from avio.backend.problem import SolveConfig, imu_params
 from avio.backend.schur import schur_solve
 from avio.backend.visual_terms import (
-    MARGIN_PX,
-    MIN_DEPTH,
     EdgeIndex,
     NormalEquations,
     edge_index,
@@ -39,7 +39,9 @@ from avio.backend.visual_terms import (
 )
 from avio.backend.window import ImuConfig, MarginalPrior, Window
 from avio.errors import ConfigError
+from avio.factors.keys import B, V, X
 from avio.geometry import se3
+from avio.geometry.projection import MARGIN_PX, MIN_DEPTH
 from avio.imu.preintegration import Preintegration, preintegrate
 
 
@@ -156,6 +158,7 @@ class TorchWindow:
     imu: ImuConfig
     prior: MarginalPrior | None = None  # numpy, constant
     combined_cov: torch.Tensor | None = None  # (K-1, 15, 15) random-walk mode noise
+    zero_velocity: torch.Tensor | None = None  # (K,) bool, keyframes held to zero velocity
 
     @staticmethod
     def from_window(window: Window, dtype: torch.dtype = torch.float64,
@@ -181,16 +184,14 @@ class TorchWindow:
             (float(window.image_size[0]), float(window.image_size[1])),
             f(window.imu_acc), f(window.imu_gyro), f(window.imu_dt),
             torch.as_tensor(np.asarray(window.imu_mask), dtype=torch.bool, device=device),
-            f(window.bias_pred_acc), f(window.bias_pred_gyro), window.imu, window.prior, cov)
+            f(window.bias_pred_acc), f(window.bias_pred_gyro), window.imu, window.prior, cov,
+            None if window.zero_velocity is None
+            else torch.as_tensor(np.asarray(window.zero_velocity), dtype=torch.bool,
+                                 device=device))
 
 
 def combined_covariance(window: Window, k: int) -> np.ndarray:
     """Noise covariance (15, 15) of interval k's CombinedImuFactor, as GTSAM builds it."""
-    import gtsam
-
-    from avio.backend.gtsam_window import make_pim
-    from avio.backend.keys import B, V, X
-
     pim = make_pim(window, k, combined=True)
     return np.asarray(gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), pim)
                       .noiseModel().covariance())
@@ -249,8 +250,6 @@ def _marginal_prior_term(prior: MarginalPrior, R, t, v, ba, bg):
 
 def preintegrate_window(tw: TorchWindow) -> Preintegration | None:
     """Preintegration of every interval at the predicted bias of its first keyframe."""
-    from avio.backend.problem import imu_params
-
     if tw.R_wb.shape[0] < 2:
         return None
     return preintegrate(tw.imu_acc, tw.imu_gyro, tw.imu_dt, tw.bias_pred_acc[:-1],
@@ -265,8 +264,6 @@ def window_gauss_newton(tw: TorchWindow, config: SolveConfig,
     preintegration is done once at the predicted bias (never re-integrated); pass ``pre``
     (``preintegrate_window(tw)``) when the tracking loop already has it.
     """
-    from avio.backend.problem import imu_params
-
     K = tw.R_wb.shape[0]
     R, t, v, ba, bg, d = tw.R_wb, tw.t_wb, tw.v_w, tw.bias_acc, tw.bias_gyro, tw.inv_depth
     if config.mode == "visual":
@@ -305,8 +302,6 @@ def window_cost(tw: TorchWindow, config: SolveConfig, sol: TorchSolution) -> tor
 
     The first-keyframe priors are centred on the window's initial keyframe-0 state.
     """
-    from avio.backend.problem import imu_params
-
     if config.mode == "visual":
         return visual_cost(sol.R_wb, sol.t_wb, sol.inv_depth, tw.patch_uv, tw.patch_frame,
                            tw.edge_patch, tw.edge_dst, tw.target_uv, tw.weight, tw.intrinsics,
@@ -343,6 +338,10 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, b
     if config.mode == "learned":
         unary.append(bias_prior_terms(ba, bg, tw.bias_pred_acc, tw.bias_pred_gyro,
                                       tw.imu.bias_prior_sigma_acc, tw.imu.bias_prior_sigma_gyro))
+    if tw.zero_velocity is not None:
+        sig = torch.full((3,), config.zero_velocity_sigma, dtype=R.dtype, device=R.device)
+        for k in torch.nonzero(tw.zero_velocity).reshape(-1).tolist():
+            unary.append(vector_prior_term(v[k], torch.zeros_like(v[k]), sig, 6, k))
     if tw.prior is None:
         R0, t0, v0, ba0, bg0 = first
         f = lambda x: torch.tensor(x, dtype=R.dtype, device=R.device)  # noqa: E731

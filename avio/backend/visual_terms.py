@@ -1,6 +1,6 @@
 """Reprojection residuals with analytic Jacobians in torch, and their Gauss-Newton normal equations.
 
-Same definition as ``avio.geometry.projection.reproject`` (DESIGN.md residual r_v) and the same
+Same definition as ``avio.geometry.projection.reproject`` (docs/conventions.md, residual r_v) and the same
 numbers as the C++ kernel ``avio._cpp.reprojection_batch`` used by the GTSAM factors:
 r = p_hat - pi(K, T_c_dst^-1 T_c_src X(uv, d)), T_wc = T_wb T_bc, Jacobians of the predicted pixel
 w.r.t. the right perturbations [rot, trans] of the source and target body poses (GTSAM Pose3
@@ -15,8 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-MIN_DEPTH = 0.1  # metres in front of the target camera for an edge to count
-MARGIN_PX = 64.0  # pixels outside the image that still count as in view
+from avio.geometry.projection import MARGIN_PX, MIN_DEPTH
 
 
 @dataclass

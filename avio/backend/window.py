@@ -84,6 +84,8 @@ class Window:
     bias_pred_gyro: np.ndarray  # (K, 3)
     imu: ImuConfig = field(default_factory=ImuConfig)
     prior: MarginalPrior | None = None
+    # (K,) bool: keyframes detected standing still, held to zero velocity (IMU modes); None: none
+    zero_velocity: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -130,6 +132,8 @@ class Window:
             raise DataError(path, "edge_dst index out of range")
         if E and (self.weight < 0).any():
             raise DataError(path, "negative edge weights")
+        if self.zero_velocity is not None and self.zero_velocity.shape != (K,):
+            raise DataError(path, f"zero_velocity must have shape ({K},)")
         if self.prior is not None:
             M = self.prior.frames.shape[0]
             A, b = self.prior.A, self.prior.b
@@ -141,11 +145,12 @@ class Window:
     def copy(self) -> Window:
         """Deep copy (arrays copied) so that solvers can update states without aliasing."""
         kw = {f.name: np.array(getattr(self, f.name), copy=True)
-              for f in fields(self) if f.name not in ("imu", "prior")}
+              for f in fields(self) if f.name not in ("imu", "prior", "zero_velocity")}
         prior = None if self.prior is None else MarginalPrior(
             **{f.name: np.array(getattr(self.prior, f.name), copy=True)
                for f in fields(MarginalPrior)})
-        return Window(**kw, imu=replace(self.imu), prior=prior)
+        zv = None if self.zero_velocity is None else np.array(self.zero_velocity, dtype=bool)
+        return Window(**kw, imu=replace(self.imu), prior=prior, zero_velocity=zv)
 
     def with_states(self, R_wb: np.ndarray, t_wb: np.ndarray, v_w: np.ndarray,
                     bias_acc: np.ndarray, bias_gyro: np.ndarray, inv_depth: np.ndarray
@@ -158,7 +163,8 @@ class Window:
         return w
 
 
-_FLOAT_FIELDS = [f.name for f in fields(Window) if f.name not in ("imu", "prior")]
+_FLOAT_FIELDS = [f.name for f in fields(Window)
+                 if f.name not in ("imu", "prior", "zero_velocity")]
 _INT_FIELDS = {"t_ns", "patch_frame", "edge_patch", "edge_dst"}
 
 
@@ -172,6 +178,8 @@ def save_window(window: Window, path: str | Path) -> None:
     if window.prior is not None:
         for f in fields(MarginalPrior):
             arrays[f"prior_{f.name}"] = getattr(window.prior, f.name)
+    if window.zero_velocity is not None:
+        arrays["zero_velocity"] = np.asarray(window.zero_velocity, dtype=bool)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
 
@@ -214,7 +222,8 @@ def load_window(path: str | Path) -> Window:
         except KeyError as exc:
             raise DataError(path, f"incomplete marginal prior ({exc})") from exc
         prior.frames = prior.frames.astype(np.int64)
-    window = Window(**kw, imu=imu, prior=prior)
+    zv = data["zero_velocity"].astype(bool) if "zero_velocity" in data else None
+    window = Window(**kw, imu=imu, prior=prior, zero_velocity=zv)
     window.validate(path)
     return window
 
@@ -262,7 +271,8 @@ def merge_out_keyframe(window: Window, k: int) -> Window:
         target_uv=w.target_uv[keep_e], weight=w.weight[keep_e], intrinsics=w.intrinsics,
         image_size=w.image_size, T_bc=w.T_bc, imu_acc=acc, imu_gyro=gyro, imu_dt=dt,
         imu_mask=mask, bias_pred_acc=w.bias_pred_acc[keep_f],
-        bias_pred_gyro=w.bias_pred_gyro[keep_f], imu=w.imu, prior=None)
+        bias_pred_gyro=w.bias_pred_gyro[keep_f], imu=w.imu, prior=None,
+        zero_velocity=None if w.zero_velocity is None else w.zero_velocity[keep_f])
     if window.prior is not None:
         if k in set(window.prior.frames.tolist()):
             raise ValueError("cannot merge out a keyframe that the marginalisation prior holds")

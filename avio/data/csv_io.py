@@ -9,6 +9,7 @@ import yaml
 
 from avio.data.types import GroundTruth, ImuNoise, ImuSamples
 from avio.errors import CalibrationError, DataError, GroundTruthError, TimestampError
+from avio.geometry.so3_np import quat_wxyz_to_matrix
 
 
 def _load_csv(
@@ -64,33 +65,6 @@ def read_imu_csv(path: str | Path) -> ImuSamples:
         raise DataError(path, f"expected 7 columns, got {vals.shape[1] + 1}")
     _check_increasing(path, t)
     return ImuSamples(t, np.ascontiguousarray(vals[:, 0:3]), np.ascontiguousarray(vals[:, 3:6]))
-
-
-def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions (N, 4) in w, x, y, z order to rotation matrices (N, 3, 3)."""
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) to unit quaternions (N, 4) w, x, y, z with w >= 0."""
-    from scipy.spatial.transform import Rotation
-
-    xyzw = Rotation.from_matrix(R).as_quat()
-    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
-    wxyz *= np.where(wxyz[:, :1] < 0, -1.0, 1.0)
-    return wxyz
 
 
 def read_groundtruth(path: str | Path) -> GroundTruth:

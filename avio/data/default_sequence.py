@@ -34,6 +34,8 @@ def ensure_default_sequence(
     progress: bool = True,
 ) -> tuple[Path, dict | None]:
     """Render the default sequence unless a complete copy exists; returns (path, summary|None)."""
+    # Imported here for start-up time: the renderer (scipy, scikit-image, ~1.5 s) loads only
+    # when the sequence is rendered; the scripts read this module's defaults at parse time.
     from avio.data.synthetic import generate_sequence
 
     path = default_sequence_path(preset, seconds, seed)

@@ -18,7 +18,7 @@ import numpy as np
 from rosbags.rosbag1 import Reader, ReaderError
 from rosbags.typesys import Stores, get_typestore
 
-from avio.data.sequence import to_gray8
+from avio.data.images import to_gray8
 from avio.data.types import ImuSamples
 from avio.errors import DataError, ImageError, TimestampError
 

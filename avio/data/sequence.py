@@ -19,12 +19,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Protocol
 
-import cv2
 import numpy as np
 
 from avio.data.calibration import CameraCalibration, read_camera_calibration
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise, read_yaml
+from avio.data.images import read_png, to_gray8
 from avio.data.imu_interp import imu_between, interpolate_imu
+from avio.data.rosbag import RosbagSource
 from avio.data.types import Frame, GroundTruth, ImuNoise, ImuSamples, PinholeCamera
 from avio.data.undistort import Undistorter
 from avio.errors import (
@@ -63,36 +64,6 @@ class FrameSource(Protocol):
 
     def close(self) -> None:
         """Release open files."""
-
-
-def to_gray8(image: np.ndarray, source: str | Path) -> np.ndarray:
-    """Grayscale uint8 from gray/BGR(A) uint8 or uint16 (16-bit scaled by 1/256, as TUM-VI)."""
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        image = cv2.cvtColor(image, code)
-    elif image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if image.ndim != 2:
-        raise ImageError(source, f"expected a grayscale or colour image, got shape {image.shape}")
-    if image.dtype == np.uint16:
-        return (image >> 8).astype(np.uint8)
-    if image.dtype != np.uint8:
-        raise ImageError(source, f"unsupported pixel type {image.dtype} (need 8 or 16 bit)")
-    return np.ascontiguousarray(image)
-
-
-def read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
-    """An image file through OpenCV, or an ImageError saying it is missing or corrupt."""
-    if not path.is_file():
-        raise ImageError(path, "image file not found")
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except OSError as exc:
-        raise ImageError(path, f"unreadable ({exc.strerror})") from None
-    image = cv2.imdecode(buf, flags) if buf.size else None
-    if image is None:
-        raise ImageError(path, "corrupt or not an image (OpenCV could not decode it)")
-    return image
 
 
 def _read_file_list(csv_path: Path) -> tuple[np.ndarray, list[str]]:
@@ -470,8 +441,6 @@ def open_sequence(
             raise CalibrationError(
                 path, "a ROS bag carries no calibration: pass calib (--calib), a sensor.yaml"
             )
-        from avio.data.rosbag import RosbagSource
-
         source: FrameSource = RosbagSource(path, image_topic=image_topic, imu_topic=imu_topic)
     else:
         mav0 = asl_mav0(path)

@@ -15,7 +15,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from avio.backend.problem import SolveConfig
+from avio.data import open_sequence
+from avio.data.synthetic import generate_sequence
+from avio.eval.imu_bias import time_preintegration
+from avio.eval.solver_compare import compare_window
+from avio.eval.synthetic_windows import PRESETS, make_synthetic_window
+from avio.imu.params import ImuParams
+from avio.learning.bias_net import BiasNet
+from avio.learning.frontend_net import FrontendNet
+from avio.learning.frontend_net import preset as frontend_preset
+from avio.learning.imu_loss import OnlineBiasLearner
 from avio.timing import sample_times
+from avio.vio.run import make_frontend, run_visual_odometry
 
 
 def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
@@ -27,8 +39,6 @@ def timed(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, 
 
 def bench_render(seconds: float = 5.0, width: int = 752, height: int = 480) -> dict:
     """Synthetic rendering: frames/s of ``generate_sequence`` at the given size."""
-    from avio.data.synthetic import generate_sequence
-
     tmp = Path(tempfile.mkdtemp(prefix="avio_bench_"))
     try:
         s = generate_sequence(tmp / "seq", seconds=seconds, seed=11, width=width, height=height,
@@ -40,9 +50,6 @@ def bench_render(seconds: float = 5.0, width: int = 752, height: int = 480) -> d
 
 def bench_preintegration(repeats: int = 20) -> dict:
     """Forward + backward preintegration of 10 intervals x 10 samples (float32)."""
-    from avio.imu.evaluation import time_preintegration
-    from avio.imu.params import ImuParams
-
     params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
     ms = [time_preintegration(params, repeats=1) * 1e3 for _ in range(repeats)]
     return {"fwd_bwd_ms_median": statistics.median(ms), "intervals": 10, "samples": 10}
@@ -50,10 +57,6 @@ def bench_preintegration(repeats: int = 20) -> dict:
 
 def bench_bias_step(repeats: int = 20) -> dict:
     """One online step of the bias GRU (predict, preintegrate, IMU loss, Adam) on 1 interval."""
-    from avio.imu.params import ImuParams
-    from avio.learning.bias_net import BiasNet
-    from avio.learning.imu_loss import OnlineBiasLearner
-
     torch.manual_seed(0)
     params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
     learner = OnlineBiasLearner(BiasNet(), params)
@@ -69,10 +72,6 @@ def bench_bias_step(repeats: int = 20) -> dict:
 
 def bench_solvers(preset: str, mode: str = "learned", windows: int = 5) -> dict:
     """GTSAM step (build + linearise + 2 GN iterations) and torch step forward/backward."""
-    from avio.backend.compare import compare_window
-    from avio.backend.problem import SolveConfig
-    from avio.backend.synthetic_windows import PRESETS, make_synthetic_window
-
     config = SolveConfig(mode=mode)
     res = [compare_window(make_synthetic_window(seed, PRESETS[preset]), config, torch.float64)
            for seed in range(windows)]
@@ -91,9 +90,6 @@ def bench_frontend(preset: str = "cpu", repeats: int = 5,
                    size: tuple[int, int] | None = None) -> dict:
     """Learned front end: encoding one frame (the preset's input or ``size`` W x H) and one
     correspondence call over a full edge set."""
-    from avio.learning.frontend_net import FrontendNet
-    from avio.learning.frontend_net import preset as frontend_preset
-
     cfg = frontend_preset(preset)
     torch.manual_seed(0)
     net = FrontendNet(cfg).eval()
@@ -122,10 +118,6 @@ def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: i
                    input_size: tuple[int, int] | None = None) -> dict:
     """Visual odometry frames/s and ms per stage on a rendered sequence (frames 40+, moving);
     ``input_size`` limits what the learned network sees (default: its weights' size)."""
-    from avio.data import open_sequence
-    from avio.data.synthetic import generate_sequence
-    from avio.vio.run import make_frontend, run_visual_odometry
-
     tmp = Path(tempfile.mkdtemp(prefix="avio_bench_"))
     try:
         generate_sequence(tmp / "seq", seconds=(40 + frames) / 20 + 0.2, seed=11, width=width,

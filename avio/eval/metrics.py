@@ -16,9 +16,9 @@ from evo.core import filters, geometry, metrics, sync
 from evo.core.trajectory import PoseTrajectory3D
 from evo.core.units import Unit
 
-from avio.data.csv_io import matrix_to_quat_wxyz
 from avio.errors import ConfigError, EvaluationError
 from avio.eval.trajectory import Trajectory, check_poses
+from avio.geometry.so3_np import matrix_to_quat_wxyz
 
 Align = Literal["se3", "sim3", "none"]
 

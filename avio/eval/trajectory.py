@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from avio.data.csv_io import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from avio.data.types import GroundTruth
 from avio.errors import DataError
+from avio.geometry.so3_np import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from avio.io_utils import atomic_write_text
 
 

@@ -15,13 +15,14 @@ import numpy as np
 import torch
 
 from avio import _cpp
+from avio.errors import ConfigError
 
 
 def _sigmas(sigma_acc: float | Sequence[float], sigma_gyro: float | Sequence[float]) -> np.ndarray:
     s = np.concatenate([np.broadcast_to(np.asarray(sigma_acc, dtype=np.float64), (3,)),
                         np.broadcast_to(np.asarray(sigma_gyro, dtype=np.float64), (3,))])
     if not (np.all(np.isfinite(s)) and np.all(s > 0)):
-        raise ValueError(f"bias prior sigmas must be finite and > 0, got {s.tolist()}")
+        raise ConfigError(f"bias prior sigmas must be finite and > 0, got {s.tolist()}")
     return s
 
 

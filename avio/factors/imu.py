@@ -2,7 +2,9 @@
 ``bias_prior_factor``) or CombinedImuFactor (random-walk mode, the paper's I_RW baseline).
 
 Samples are integrated exactly as ``avio.imu.preintegration`` does (sample k held over
-``t_{k+1} - t_k``), so the torch residuals see the same constraint.
+``t_{k+1} - t_k``), so the torch residuals see the same constraint. These build a pim from one
+``ImuSamples`` interval; a window's padded intervals go through
+``avio.backend.gtsam_window.make_pim`` (the one the back end uses).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def _integrate(pim, samples: ImuSamples):  # noqa: ANN001, ANN202 - gtsam pim ty
     return pim
 
 
-def make_pim(
+def pim_from_samples(
     samples: ImuSamples, bias_acc: Sequence[float], bias_gyro: Sequence[float], params: ImuParams
 ) -> gtsam.PreintegratedImuMeasurements:
     """GTSAM preintegration of one interval at the (predicted) bias, never re-integrated."""
@@ -55,7 +57,7 @@ def imu_factor(
     return gtsam.ImuFactor(kx_i, kv_i, kx_j, kv_j, kb_i, pim)
 
 
-def make_combined_pim(
+def combined_pim_from_samples(
     samples: ImuSamples, bias: BiasLike, params: ImuParams
 ) -> gtsam.PreintegratedCombinedMeasurements:
     """GTSAM combined preintegration (bias random walk in the covariance) of one interval."""
@@ -69,5 +71,5 @@ def combined_imu_factor(
     samples: ImuSamples, bias: BiasLike, params: ImuParams,
 ) -> gtsam.CombinedImuFactor:
     """CombinedImuFactor (random-walk bias, I_RW baseline) integrated at ``bias``."""
-    pim = make_combined_pim(samples, bias, params)
+    pim = combined_pim_from_samples(samples, bias, params)
     return gtsam.CombinedImuFactor(kx_i, kv_i, kx_j, kv_j, kb_i, kb_j, pim)

@@ -102,7 +102,7 @@ def to_matrix(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 def pose_to_gtsam(R: np.ndarray, t: np.ndarray):  # -> gtsam.Pose3
     """numpy rotation (3,3) and translation (3,) -> ``gtsam.Pose3`` (float64)."""
-    import gtsam
+    import gtsam  # here for start-up time (~0.3 s): the torch SE(3) math needs no gtsam
 
     return gtsam.Pose3(gtsam.Rot3(np.asarray(R, dtype=np.float64)),
                        np.asarray(t, dtype=np.float64).reshape(3))

@@ -1,6 +1,7 @@
-"""SO(3) in numpy, batched, for data generation (the torch twin in ``so3`` gives gradients).
+"""SO(3) in numpy, batched, for data and evaluation (the torch twin in ``so3`` gives gradients).
 
-Same conventions as GTSAM's Rot3: Exp(w + dw) ~ Exp(w) Exp(Jr(w) dw).
+Same conventions as GTSAM's Rot3: Exp(w + dw) ~ Exp(w) Exp(Jr(w) dw). Quaternions are
+(w, x, y, z), as in the ASL files; TUM files reorder them on reading and writing.
 """
 
 from __future__ import annotations
@@ -51,3 +52,31 @@ def so3_log(R: np.ndarray) -> np.ndarray:
                   R[..., 1, 0] - R[..., 0, 1]], -1)
     s = np.where(th < 1e-8, 0.5, th / (2 * np.sin(np.maximum(th, 1e-8))))
     return s[..., None] * v
+
+
+def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) in w, x, y, z order to rotation matrices (N, 3, 3)."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) to unit quaternions (N, 4) w, x, y, z with w >= 0."""
+    # Imported here for start-up time: scipy.spatial (~0.5 s) is needed only when writing.
+    from scipy.spatial.transform import Rotation
+
+    xyzw = Rotation.from_matrix(R).as_quat()
+    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    wxyz *= np.where(wxyz[:, :1] < 0, -1.0, 1.0)
+    return wxyz

@@ -56,7 +56,7 @@ class ImuParams:
         return np.asarray(self.gravity, dtype=np.float64)
 
     def _fill(self, p) -> None:  # noqa: ANN001 - gtsam params object
-        import gtsam
+        import gtsam  # here for start-up time (~0.3 s): the torch preintegration needs no gtsam
 
         p.setAccelerometerCovariance(np.eye(3) * self.acc_noise_density**2)
         p.setGyroscopeCovariance(np.eye(3) * self.gyro_noise_density**2)
@@ -67,7 +67,7 @@ class ImuParams:
 
     def to_gtsam(self):  # noqa: ANN201 - gtsam.PreintegrationParams
         """``gtsam.PreintegrationParams`` with these densities and the component-wise error."""
-        import gtsam
+        import gtsam  # see _fill
 
         p = gtsam.PreintegrationParams(self.gravity_np)
         self._fill(p)
@@ -75,7 +75,7 @@ class ImuParams:
 
     def to_gtsam_combined(self):  # noqa: ANN201 - gtsam.PreintegrationCombinedParams
         """``gtsam.PreintegrationCombinedParams`` (adds the bias random walks) for I_RW."""
-        import gtsam
+        import gtsam  # see _fill
 
         p = gtsam.PreintegrationCombinedParams(self.gravity_np)
         self._fill(p)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
 from torch import nn
 
 from avio.data.types import ImuSamples
@@ -132,8 +134,6 @@ class BiasNet(nn.Module):
 
     def save(self, path: str | Path) -> None:
         """Weights to ``path`` (safetensors) and meta to ``path`` + ``.json``, atomically."""
-        from safetensors.torch import save_file
-
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
@@ -144,9 +144,6 @@ class BiasNet(nn.Module):
     @staticmethod
     def load(path: str | Path) -> BiasNet:
         """A network from ``save``'s two files; ``WeightsError`` names the file and the problem."""
-        from safetensors import SafetensorError
-        from safetensors.torch import load_file
-
         path = Path(path)
         meta_path = _meta_path(path)
         for p in (path, meta_path):

@@ -4,6 +4,9 @@ Checkpoints (``torch.save`` of model, optimiser, scheduler, step) are written to
 file in the target folder and moved into place with ``os.replace``, so a crash never leaves a
 half-written file. The shipped weights are a safetensors file whose metadata carries the
 network config and training facts, plus a readable ``.json`` copy of that metadata beside it.
+The metadata is plain JSON (a training config is the JSON of its dataclass, never a ``repr``)
+and holds no machine's absolute paths: paths inside the repository are written relative to it,
+others as their last component (``avio.config_io.portable_path``).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
+from avio.config_io import config_to_dict
 from avio.errors import WeightsError
 from avio.io_utils import atomic_write_with
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
@@ -41,9 +45,14 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def export_weights(net: FrontendNet, path: str | Path, info: dict[str, Any]) -> None:
-    """Write ``net``'s weights as safetensors plus ``<path>.json`` metadata (config + ``info``)."""
+    """Write ``net``'s weights as safetensors plus ``<path>.json`` metadata (config + ``info``).
+
+    ``info`` may hold dataclasses (a training config) and paths: both are written as JSON, with
+    absolute paths made relative to the repository or cut to their last component.
+    """
     path = Path(path)
-    meta = {"format": FORMAT, "config": net.config.to_dict(), **info}
+    meta = config_to_dict({"format": FORMAT, "config": net.config.to_dict(), **info},
+                          outside="name")
     tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
     header = {"avio": json.dumps(meta, sort_keys=True)}
     atomic_write_with(path, lambda tmp: save_file(tensors, tmp, metadata=header))

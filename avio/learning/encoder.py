@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from avio.errors import ConfigError
+
 STRIDE = 4  # image pixels per feature pixel
 
 
@@ -19,7 +21,7 @@ def _norm(kind: str, channels: int) -> nn.Module:
         return nn.InstanceNorm2d(channels)
     if kind == "none":
         return nn.Identity()
-    raise ValueError(f"unknown norm {kind!r}")
+    raise ConfigError(f"unknown norm {kind!r}")
 
 
 class ResidualBlock(nn.Module):
@@ -64,7 +66,7 @@ class FeatureEncoder(nn.Module):
         if image.ndim != 4 or image.shape[1] != 1:
             raise ValueError(f"expected (B,1,H,W) images, got {tuple(image.shape)}")
         if image.shape[-1] % 8 or image.shape[-2] % 8:
-            raise ValueError(f"image size {tuple(image.shape[-2:])} must be divisible by 8")
+            raise ConfigError(f"image size {tuple(image.shape[-2:])} must be divisible by 8")
         return self.head(self.stage2(self.stage1(self.stem(image))))
 
 

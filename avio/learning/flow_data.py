@@ -20,7 +20,7 @@ import torch
 
 from avio.data.csv_io import read_groundtruth, read_yaml
 from avio.data.pose_interp import interpolate_poses
-from avio.errors import CalibrationError, DataError, ImageError
+from avio.errors import CalibrationError, ConfigError, DataError, ImageError
 
 
 @dataclass
@@ -160,14 +160,15 @@ class ClipDataset(torch.utils.data.Dataset):
                  max_stride: int = 2, crop: tuple[int, int] | None = None,
                  augment: bool = True, scale: tuple[float, float] | None = None) -> None:
         if not sequences:
-            raise ValueError("no sequences")
+            raise ConfigError("no sequences")
         too_short = [s.root for s in sequences if len(s) < clip_len]
         if too_short:
             raise DataError(too_short[0], f"fewer than {clip_len} frames")
         self.sequences, self.clip_len, self.size = sequences, clip_len, size
         self.seed, self.max_stride, self.crop, self.augment = seed, max_stride, crop, augment
         if scale is not None and not (0.0 <= scale[0] <= 1.0 and 0.0 < scale[1] <= 1.0):
-            raise ValueError(f"scale must be (probability in [0, 1], s_min in (0, 1]), got {scale}")
+            raise ConfigError(
+                f"scale must be (probability in [0, 1], s_min in (0, 1]), got {scale}")
         self.scale = scale
 
     def __len__(self) -> int:
@@ -198,7 +199,7 @@ class ClipDataset(torch.utils.data.Dataset):
             cw, ch = self.crop
             h, w = images.shape[1:]
             if cw > w or ch > h:
-                raise ValueError(f"crop {self.crop} larger than the images {w}x{h}")
+                raise ConfigError(f"crop {self.crop} larger than the images {w}x{h}")
             x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
             images, depth = images[:, y0:y0 + ch, x0:x0 + cw], depth[:, y0:y0 + ch, x0:x0 + cw]
             K[2] -= x0

@@ -3,7 +3,7 @@
 One step per interval, in this order so nothing is seen twice: predict the bias of interval k
 from its IMU and the previous bias, preintegrate with it, score it, *then* take the gradient
 step on the loss of that interval. The optimised states (VIBA output) drive the loss; ground
-truth can stand in for them in evaluation.
+truth can stand in for them in evaluation (``avio.eval.imu_bias.evaluate_bias_models``).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from tqdm import tqdm
 
 from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate
@@ -73,8 +74,6 @@ def run_online(
     without, it stays ``init_bias_*`` (an anchor, e.g. the initialiser's estimate).
     ``learn_mask`` (K,) bool: intervals whose states are unusable are predicted but not learned.
     """
-    from tqdm import tqdm
-
     K = acc.shape[0]
     prev_a, prev_g = init_bias_acc.reshape(1, 3), init_bias_gyro.reshape(1, 3)
     out_a, out_g, losses = [], [], []
@@ -88,66 +87,3 @@ def run_online(
         if feedback:
             prev_a, prev_g = s.bias_acc, s.bias_gyro
     return torch.cat(out_a), torch.cat(out_g), losses
-
-
-# ---- real-IMU evaluation of the bias models (scripts/imu_eval.py) -----------------------------
-
-
-def evaluate_bias_models(
-    seq_dir, interval_s: float = 0.1, const_seconds: float = 10.0, lr: float = 1e-4,  # noqa: ANN001
-    hidden: int = 64, seed: int = 0, duration_s: float | None = None, recursive: bool = True,
-    progress: bool = False,
-) -> dict:
-    """Residual RMS of each bias model on one ASL sequence with ground truth (``mav0/...``).
-
-    Models: ``zero``; ``constant`` (fitted on the first ``const_seconds``); ``learned`` (the
-    predictor learning online in one pass, its previous-bias input held at the constant
-    estimate, the initialiser's output, since no VIBA runs here); ``learned_recursive`` (the
-    same, fed back its own previous prediction); ``oracle`` (dataset bias, 17-column only).
-    """
-    import time
-    from pathlib import Path
-
-    import numpy as np
-
-    from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
-    from avio.imu import evaluation as ev
-    from avio.imu.preintegration import intervals_from_samples
-    from avio.learning.bias_net import BiasNormalization
-
-    seq_dir = Path(seq_dir)
-    mav = seq_dir / "mav0"
-    imu = read_imu_csv(mav / "imu0" / "data.csv")
-    params = ImuParams.from_noise(read_imu_noise(mav / "imu0" / "sensor.yaml"))
-    gt = read_groundtruth(mav / "state_groundtruth_estimate0" / "data.csv")
-    kf = ev.keyframe_states(gt, imu, interval_s=interval_s, duration_s=duration_s)
-    z = np.zeros(3)
-    out: dict = {"n_intervals": len(kf), "n_valid": int(kf.valid.sum()),
-                 "velocity_source": kf.velocity_source,
-                 "duration_s": float((kf.t_ns[-1] - kf.t_ns[0]) * 1e-9)}
-    out["max_abs_diff_vs_gtsam"] = ev.max_abs_diff_vs_gtsam(kf, params)
-    valid = kf.valid
-    models = {"zero": ev.rms(ev.residuals_at(kf, z, z, params), valid)}
-    ca, cg = ev.constant_bias_fit(kf, params, first_s=const_seconds)
-    out["constant_bias"] = {"acc": ca.tolist(), "gyro": cg.tolist()}
-    models["constant"] = ev.rms(ev.residuals_at(kf, ca, cg, params), valid)
-    acc, gyro, dt, mask = intervals_from_samples(kf.intervals)
-    states = kf.pairs()
-    variants = [("learned", False)] + ([("learned_recursive", True)] if recursive else [])
-    for name, feedback in variants:
-        torch.manual_seed(seed)
-        net = BiasNet(hidden, BiasNormalization.from_samples(imu))
-        learner = OnlineBiasLearner(net, params, lr=lr)
-        t0 = time.perf_counter()
-        ba, bg, losses = run_online(learner, acc, gyro, dt, mask, states, torch.as_tensor(ca),
-                                    torch.as_tensor(cg), feedback=feedback, progress=progress,
-                                    learn_mask=valid)
-        step_s = (time.perf_counter() - t0) / len(kf)
-        models[name] = ev.rms(ev.residuals_at(kf, ba.double().numpy(), bg.double().numpy(),
-                                              params), valid)
-        models[name]["step_ms"] = 1e3 * step_s
-        models[name]["final_bias"] = {"acc": ba[-1].tolist(), "gyro": bg[-1].tolist()}
-    if kf.ba is not None:
-        models["oracle"] = ev.rms(ev.residuals_at(kf, kf.ba[:-1], kf.bg[:-1], params), valid)
-    out["models"] = models
-    return out

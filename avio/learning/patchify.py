@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as fn
 
+from avio.errors import ConfigError, SamplingError
 from avio.learning.encoder import STRIDE
 
 
@@ -70,7 +71,7 @@ def select_centers(score: torch.Tensor, n: int, mode: str, generator: torch.Gene
     ``mode`` is ``"random"`` (uniform) or ``"gradient"`` (of ``candidates_per_patch * n`` uniform
     candidates keep the ``n`` with the largest ``score``). ``valid`` (h,w) bool restricts the
     choice (e.g. to pixels with ground-truth depth); ``margin`` keeps patches off the border.
-    Raises ValueError when fewer than ``n`` admissible pixels exist.
+    Raises SamplingError when fewer than ``n`` admissible pixels exist.
     """
     h, w = score.shape
     ok = torch.zeros(h, w, dtype=torch.bool, device=score.device)
@@ -79,7 +80,7 @@ def select_centers(score: torch.Tensor, n: int, mode: str, generator: torch.Gene
         ok &= valid
     idx = ok.reshape(-1).nonzero(as_tuple=True)[0]
     if idx.numel() < n:
-        raise ValueError(f"only {idx.numel()} admissible patch centres for {n} patches")
+        raise SamplingError(f"only {idx.numel()} admissible patch centres for {n} patches")
     if mode == "random":
         perm = torch.randperm(idx.numel(), generator=generator)[:n]
         pick = idx[perm.to(idx.device)]
@@ -90,5 +91,5 @@ def select_centers(score: torch.Tensor, n: int, mode: str, generator: torch.Gene
         top = torch.topk(score.reshape(-1)[cand], n).indices
         pick = cand[top]
     else:
-        raise ValueError(f"unknown patch selection mode {mode!r}")
+        raise ConfigError(f"unknown patch selection mode {mode!r}")
     return torch.stack([(pick % w).float(), (pick // w).float()], -1)

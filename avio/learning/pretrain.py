@@ -11,130 +11,45 @@ refined state, a pose loss, and a confidence calibration term (BCE against exp(-
 
 from __future__ import annotations
 
+import json
+import os
+import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as fn
 from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
 
+from avio.backend.torch_ba import visual_gauss_newton
+from avio.config_io import config_to_dict, portable_path
+from avio.errors import ConfigError, SamplingError, WeightsError
 from avio.geometry import so3
-from avio.geometry.projection import backproject, camera_poses, project
+from avio.geometry.projection import reproject_with_depth
+from avio.learning.checkpoint import (
+    export_weights,
+    load_checkpoint,
+    load_frontend,
+    next_phase_name,
+    phase_lineage,
+    read_metadata,
+    save_checkpoint,
+)
+from avio.learning.edge_problem import TrainSettings, build_problem
 from avio.learning.encoder import STRIDE, normalize_image
-from avio.learning.flow_data import Clip
-from avio.learning.frontend_net import FrontendNet
-from avio.learning.patchify import gradient_score, select_centers
+from avio.learning.flow_data import Clip, ClipDataset, find_sequences
+from avio.learning.frontend_net import PRESETS, FrontendNet, preset
+from avio.learning.patchify import gradient_score
 
 
-@dataclass(frozen=True)
-class Perturbation:
-    """Upper bounds of the initial-state noise; each clip draws its own scale in [0, bound]."""
-
-    rot_deg: float = 1.5
-    trans_m: float = 0.08
-    log_inv_depth: float = 0.3
-
-
-@dataclass(frozen=True)
-class TrainSettings:
-    """Per-step recipe: unrolled updates, BA on/off, loss weights, patch mix."""
-
-    n_updates: int = 3
-    use_ba: bool = True
-    ba_iters: int = 2
-    n_fixed: int = 2  # exact, fixed poses (gauge and monocular scale)
-    pose_weight: float = 10.0
-    conf_weight: float = 1.0
-    max_init_epe_px: float = 24.0
-    loss_clamp_px: float = 32.0
-    loss_clamp_rad: float = 0.2
-    loss_clamp_m: float = 0.5
-    gradient_fraction: float = 0.67
-    perturbation: Perturbation = Perturbation()
-
-
-def transform_points(R_wb: torch.Tensor, t_wb: torch.Tensor, T_bc: torch.Tensor,
-                     K: torch.Tensor, uv: torch.Tensor, inv_depth: torch.Tensor,
-                     src: torch.Tensor, dst: torch.Tensor
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Like ``projection.reproject`` but also returns the target-camera depth (E,)."""
-    R_wc, t_wc = camera_poses(R_wb, t_wb, T_bc)
-    X = backproject(uv, inv_depth, K)
-    Xw = (R_wc[src] @ X[..., None])[..., 0] + t_wc[src]
-    Xd = (R_wc[dst].transpose(-1, -2) @ (Xw - t_wc[dst])[..., None])[..., 0]
-    uvd, front = project(Xd, K)
-    return uvd, front, Xd[..., 2]
-
-
-def sample_depth(depth: torch.Tensor, frame: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Nearest-pixel depth (N,) of frames ``frame`` at pixels ``uv`` (N,2); 0 outside."""
-    h, w = depth.shape[-2:]
-    u, v = uv[:, 0].round().long(), uv[:, 1].round().long()
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    out = depth[frame, v.clamp(0, h - 1), u.clamp(0, w - 1)]
-    return torch.where(inside, out, torch.zeros_like(out))
-
-
-@dataclass
-class EdgeProblem:
-    """Patches, all-pairs edges, ground truth and the perturbed initial state of one clip."""
-
-    patch_frame: torch.Tensor
-    centers: torch.Tensor  # feature px
-    patch_uv: torch.Tensor  # image px
-    inv_depth_gt: torch.Tensor
-    edge_patch: torch.Tensor
-    edge_dst: torch.Tensor
-    gt_uv: torch.Tensor
-    gt_valid: torch.Tensor
-    R0: torch.Tensor
-    t0: torch.Tensor
-    d0: torch.Tensor
-
-
-def build_problem(clip: Clip, score: torch.Tensor, patches_per_frame: int,
-                  settings: TrainSettings, gen: torch.Generator) -> EdgeProblem:
-    """Sample patches with valid depth, build edges, ground truth and a perturbed state."""
-    n_frames, h, w = clip.images.shape
-    dfeat = clip.depth[:, ::STRIDE, ::STRIDE][:, : score.shape[1], : score.shape[2]]
-    n_grad = int(round(settings.gradient_fraction * patches_per_frame))
-    centers, frames = [], []
-    for f in range(n_frames):
-        valid = dfeat[f] > 0.05
-        c_g = select_centers(score[f], n_grad, "gradient", gen, valid)
-        taken = torch.zeros_like(valid)
-        taken[c_g[:, 1].long(), c_g[:, 0].long()] = True
-        c_r = select_centers(score[f], patches_per_frame - n_grad, "random", gen, valid & ~taken)
-        centers.append(torch.cat([c_g, c_r]))
-        frames.append(torch.full((patches_per_frame,), f, dtype=torch.long))
-    centers, patch_frame = torch.cat(centers), torch.cat(frames)
-    patch_uv = centers * STRIDE
-    inv_depth_gt = 1.0 / sample_depth(clip.depth, patch_frame, patch_uv)
-    n_p = centers.shape[0]
-    edge_patch = torch.arange(n_p).repeat_interleave(n_frames)
-    edge_dst = torch.arange(n_frames).repeat(n_p)
-    keep = edge_dst != patch_frame[edge_patch]
-    edge_patch, edge_dst = edge_patch[keep], edge_dst[keep]
-    src = patch_frame[edge_patch]
-    K, T_bc = clip.intrinsics, clip.T_bc
-    gt_uv, front, z = transform_points(clip.R_wb, clip.t_wb, T_bc, K, patch_uv[edge_patch],
-                                       inv_depth_gt[edge_patch], src, edge_dst)
-    inside = ((gt_uv[:, 0] >= 0) & (gt_uv[:, 0] <= w - 1)
-              & (gt_uv[:, 1] >= 0) & (gt_uv[:, 1] <= h - 1))
-    z_seen = sample_depth(clip.depth, edge_dst, gt_uv)
-    visible = (z_seen > 0) & (z < 1.05 * z_seen + 0.05)
-    gt_valid = front & inside & visible
-    # perturbed initial state, the first n_fixed frames exact (the gauge and the scale)
-    p = settings.perturbation
-    s = torch.rand(3, generator=gen)
-    rvec = torch.randn(n_frames, 3, generator=gen) * (s[0] * p.rot_deg * torch.pi / 180)
-    tvec = torch.randn(n_frames, 3, generator=gen) * (s[1] * p.trans_m)
-    rvec[: settings.n_fixed] = 0.0
-    tvec[: settings.n_fixed] = 0.0
-    R0 = clip.R_wb @ so3.exp(rvec)
-    t0 = clip.t_wb + tvec
-    d0 = inv_depth_gt * torch.exp(torch.randn(n_p, generator=gen) * (s[2] * p.log_inv_depth))
-    return EdgeProblem(patch_frame, centers, patch_uv, inv_depth_gt, edge_patch, edge_dst,
-                       gt_uv, gt_valid, R0, t0, d0)
+def _check(ok: bool, problem: str) -> None:
+    """Raise ConfigError(problem) unless ``ok`` (NaN comparisons are False, so NaN fails)."""
+    if not ok:
+        raise ConfigError(problem)
 
 
 def pose_error(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor,
@@ -163,7 +78,7 @@ class PretrainObjective(nn.Module):
     def forward(self, clip: Clip, gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         """Loss of one clip (mean over the unrolled updates) and scalar metrics for logging.
 
-        Raises ValueError when the clip has fewer than 8 usable edges and FloatingPointError on
+        Raises SamplingError when the clip has fewer than 8 usable edges and FloatingPointError on
         a non-finite loss; the training loop then draws another clip.
         """
         st, net = self.settings, self.net
@@ -176,12 +91,12 @@ class PretrainObjective(nn.Module):
         K, T_bc = clip.intrinsics, clip.T_bc
         src = pb.patch_frame[pb.edge_patch]
         R, t, d = pb.R0, pb.t0, pb.d0
-        init_uv, front, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
-                                             d[pb.edge_patch], src, pb.edge_dst)
+        init_uv, front, _ = reproject_with_depth(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                                 d[pb.edge_patch], src, pb.edge_dst)
         init_epe = (init_uv - pb.gt_uv).norm(dim=-1)
         mask = pb.gt_valid & front & (init_epe < st.max_init_epe_px)
         if int(mask.sum()) < 8:
-            raise ValueError("fewer than 8 usable edges in this clip")
+            raise SamplingError("fewer than 8 usable edges in this clip")
         mf = mask.float()
         with torch.no_grad():
             rot0, tr0 = pose_error(R, t, clip.R_wb, clip.t_wb)
@@ -191,8 +106,8 @@ class PretrainObjective(nn.Module):
         target = init_uv
         for it in range(st.n_updates):
             if it > 0 and st.use_ba:  # reproject through the refined state
-                uv, _, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
-                                            d[pb.edge_patch], src, pb.edge_dst)
+                uv, _, _ = reproject_with_depth(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                                d[pb.edge_patch], src, pb.edge_dst)
                 coords = (uv / STRIDE).detach()
             elif it > 0:  # no solver: the next call starts at the previous targets
                 coords = (target / STRIDE).detach()
@@ -208,16 +123,14 @@ class PretrainObjective(nn.Module):
                                                 reduction="none").mean(-1) * mf).sum() / mf.sum()
             loss = loss_flow + st.conf_weight * loss_conf
             if st.use_ba:
-                from avio.backend.torch_ba import visual_gauss_newton
-
                 wgt = conf * mf[:, None]
                 R, t, d = visual_gauss_newton(R, t, d, pb.patch_uv, pb.patch_frame,
                                               pb.edge_patch, pb.edge_dst, target, wgt, K, T_bc,
                                               n_fixed=st.n_fixed, iters=st.ba_iters,
                                               image_size=(float(w), float(h)))
                 d = d.clamp(1e-3, 10.0)
-                uv_ba, _, _ = transform_points(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
-                                               d[pb.edge_patch], src, pb.edge_dst)
+                uv_ba, _, _ = reproject_with_depth(R, t, T_bc, K, pb.patch_uv[pb.edge_patch],
+                                                   d[pb.edge_patch], src, pb.edge_dst)
                 epe_ba = (uv_ba - pb.gt_uv).norm(dim=-1).clamp(max=st.loss_clamp_px)
                 loss_ba = (epe_ba * mf).sum() / mf.sum()
                 rot_e, tr_e = pose_error(R, t, clip.R_wb, clip.t_wb, st.loss_clamp_rad,
@@ -267,15 +180,32 @@ class PretrainConfig:
     resume: bool = True
     init_weights: str | None = None  # start from these weights (fresh optimiser and schedule)
     phase_name: str | None = None  # this run's name in the weights' ``phases`` lineage
+    threads: int | None = None  # torch CPU threads per process (None: leave torch's setting)
     settings: TrainSettings = TrainSettings()
+
+    def __post_init__(self) -> None:
+        _check(len(self.data) > 0, "data must list at least one folder")
+        _check(self.preset in PRESETS,
+               f"preset must be one of {', '.join(map(repr, PRESETS))}, got {self.preset!r}")
+        for name in ("steps", "max_stride", "checkpoint_every", "log_every"):
+            _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
+        _check(self.clip_len >= 2, f"clip_len must be >= 2, got {self.clip_len}")
+        _check(self.lr > 0, f"lr must be > 0, got {self.lr}")
+        for name in ("weight_decay", "grad_clip"):
+            _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        _check(self.crop is None or min(self.crop) >= 16,
+               f"crop must be at least 16 x 16 pixels (or null), got {self.crop}")
+        _check(self.scale is None or (0 <= self.scale[0] <= 1 and 0 < self.scale[1] <= 1),
+               f"scale must be (probability in [0, 1], smallest factor in (0, 1]), "
+               f"got {self.scale}")
+        _check(self.max_minutes is None or self.max_minutes > 0,
+               f"max_minutes must be > 0 (or null), got {self.max_minutes}")
+        _check(self.threads is None or self.threads >= 1,
+               f"threads must be >= 1 (or null), got {self.threads}")
 
 
 def _distributed() -> tuple[int, int]:
     """(rank, world size); initialises the gloo process group under torchrun."""
-    import os
-
-    import torch.distributed as dist
-
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("gloo")
@@ -284,28 +214,12 @@ def _distributed() -> tuple[int, int]:
 
 def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
     """Train (or resume) and return the final running-mean metrics; rank 0 writes all files."""
-    import json
-    import time
-    from pathlib import Path
-
-    from torch.nn.parallel import DistributedDataParallel
-    from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
-
-    from avio.learning.checkpoint import (
-        export_weights,
-        load_checkpoint,
-        load_frontend,
-        next_phase_name,
-        phase_lineage,
-        read_metadata,
-        save_checkpoint,
-    )
-    from avio.learning.flow_data import ClipDataset, find_sequences
-    from avio.learning.frontend_net import preset
-
     rank, world = _distributed()
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
+    # what the weights' metadata records: JSON of the config, no machine's absolute paths
+    train_config = config_to_dict(cfg, outside="name")
     out = Path(cfg.out)
     sequences = [s for d in cfg.data for s in find_sequences(d)]
     ds = ClipDataset(sequences, cfg.clip_len, size=10**9, seed=cfg.seed,
@@ -332,7 +246,8 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
     elif cfg.init_weights:
         init = load_frontend(cfg.init_weights)
         if init.config != net.config:
-            raise ValueError(f"{cfg.init_weights}: preset {init.config.name!r} != {cfg.preset!r}")
+            raise WeightsError(cfg.init_weights,
+                               f"preset {init.config.name!r} != {cfg.preset!r}")
         net.load_state_dict(init.state_dict())
     writer = SummaryWriter(str(out / "tb")) if rank == 0 else None
     running: dict[str, float] = {}
@@ -349,12 +264,12 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
             return
         save_checkpoint(ckpt_path, {"model": net.state_dict(), "optimizer": opt.state_dict(),
                                     "scheduler": sched.state_dict(), "step": step,
-                                    "wall_seconds": wall, "config": repr(cfg)})
+                                    "wall_seconds": wall, "config": train_config})
         info = {"steps": step, "planned_steps": cfg.steps, "wall_seconds": round(wall, 1),
                 "world_size": world, "final": final, "recent_metrics": mean_recent(),
-                "data": [str(s.root) for s in sequences], "use_ba": cfg.settings.use_ba,
-                "init_weights": cfg.init_weights,
-                "train_config": repr(cfg)}
+                "data": [portable_path(s.root, outside="name") for s in sequences],
+                "use_ba": cfg.settings.use_ba, "init_weights": train_config["init_weights"],
+                "train_config": train_config}
         if stopped_by is not None:
             info["stopped_by"] = stopped_by
         info.update(phase_lineage(info, phase_name, init_meta))
@@ -378,7 +293,7 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
             try:
                 loss, metrics = model(ds[idx], gen)
                 break
-            except (ValueError, FloatingPointError):
+            except (SamplingError, FloatingPointError):
                 continue
         else:
             raise RuntimeError("8 clips in a row without usable edges or finite loss")

@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from avio.errors import WeightsError
+from avio.errors import ConfigError, WeightsError
 from avio.learning.checkpoint import (
     lineage_totals,
     load_frontend,
@@ -28,7 +28,7 @@ def average_frontends(paths: list[str | Path]) -> FrontendNet:
     All files must share one config (WeightsError naming the first that differs).
     """
     if len(paths) < 2:
-        raise ValueError("averaging needs at least two weight files")
+        raise ConfigError("averaging needs at least two weight files")
     nets = [load_frontend(p) for p in paths]
     ref = nets[0].config.to_dict()
     for p, net in zip(paths[1:], nets[1:], strict=True):

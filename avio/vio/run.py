@@ -1,4 +1,4 @@
-"""Run visual odometry over a sequence: progress, trajectory file, ATE against ground truth."""
+"""Run visual(-inertial) odometry over a sequence: progress, the trajectory, timings."""
 
 from __future__ import annotations
 
@@ -6,15 +6,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from avio.data.sequence import Sequence
-from avio.errors import ConfigError, EvaluationError
-from avio.eval.epipolar import epipolar_summary
-from avio.eval.metrics import ate, rpe
-from avio.eval.trajectory import Trajectory, write_tum
+from avio.errors import ConfigError
 from avio.frontend.edges import Frontend
+from avio.imu.params import ImuParams
+from avio.learning.bias_net import BiasNet
+from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
 
 FRONTENDS = ("learned", "klt")
@@ -73,28 +72,38 @@ def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | No
     return out
 
 
-def evaluate_run(result: dict, seq: Sequence) -> dict | None:
-    """ATE (Sim(3) and SE(3)) and 1-m RPE of a run against the sequence's ground truth, and
-    the epipolar errors of its matches when they were recorded."""
-    if seq.groundtruth is None:
-        return None
-    gt = Trajectory.from_groundtruth(seq.groundtruth)
-    t, p, R = result["t_ns"], result["p_wb"], result["R_wb"]
-    out = {"ate_sim3": ate(t, p, R, gt, align="sim3"), "ate_se3": ate(t, p, R, gt, align="se3")}
-    span = (gt.t_ns >= t[0]) & (gt.t_ns <= t[-1])
-    path = float(np.linalg.norm(np.diff(gt.p_wb[span], axis=0), axis=1).sum())
-    out["groundtruth_path_m"] = path
-    if path > 2.0:
-        try:  # evo picks pose pairs 1 m apart along the estimate: none if it collapsed
-            out["rpe_1m_sim3"] = rpe(t, p, R, gt, delta=1.0, align="sim3")
-        except EvaluationError as exc:
-            out["rpe_1m_sim3"] = {"rmse": float("nan"), "error": str(exc)}
-    if "edges" in result:
-        out["epipolar"] = epipolar_summary(result["edges"], seq.frame_times_ns, seq.groundtruth,
-                                           seq.camera.K, seq.T_bc, seq.groundtruth_path)
+def imu_params_of(seq: Sequence) -> ImuParams:
+    """The IMU noise of the sequence's ``sensor.yaml`` (EuRoC defaults when it has none)."""
+    if seq.imu_noise is None:
+        return ImuParams(2.0e-3, 1.7e-4, 3.0e-3, 1.9e-5)
+    return ImuParams.from_noise(seq.imu_noise)
+
+
+def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | None = None,
+                        max_frames: int | None = None, progress: bool = True,
+                        record_edges: bool = False, bias_net: BiasNet | None = None) -> dict:
+    """Track ``seq`` with visual-inertial odometry; returns the metric trajectory of every
+    frame, the keyframe states, the initialisation record and timings."""
+    cam = seq.camera
+    vio = VisualInertialOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height),
+                                 imu_params_of(seq), config, bias_net=bias_net,
+                                 record_edges=record_edges)
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    t_start = time.perf_counter()
+    bar = tqdm(range(n), desc=f"VIO {frontend.name}", file=sys.stderr, disable=not progress,
+               unit="frame")
+    for i in bar:
+        frame = seq.frame(i)
+        vio.track(i, int(frame.t_ns), frame.image, frame.imu)
+        if progress and i % 20 == 0:
+            bar.set_postfix_str("init " + (vio.init["kind"] if vio.init else "pending"))
+    wall = time.perf_counter() - t_start
+    t_ns, p, R = vio.trajectory()
+    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
+           "keyframes_in_window": len(vio.graph), "timing": vio.times.summary(),
+           "init": vio.init, "init_attempts": vio.init_attempts,
+           "reinitialisations": vio.reinitialisations,
+           "zero_velocity_frames": vio.zero_velocity_frames, "keyframes": vio.keyframes()}
+    if vio.edge_log is not None:
+        out["edges"] = vio.edge_log.arrays()
     return out
-
-
-def save_trajectory(result: dict, path: str | Path) -> Path:
-    """The run's trajectory as a TUM file (atomic write)."""
-    return write_tum(path, result["t_ns"], result["p_wb"], result["R_wb"])

@@ -10,7 +10,7 @@ normalised (median inverse depth 1); afterwards the two
 oldest window frames are fixed (gauge and monocular scale). Keyframing as DPVO: the frame two
 before the newest is dropped when the motion between its neighbours is small; with
 ``max_keyframe_gap`` set, never so that more than that many frames separate two keyframes (the
-IMU constraint of DESIGN.md; visual-only tracking leaves it unbounded, because keyframes
+IMU constraint of docs/conventions.md; visual-only tracking leaves it unbounded, because keyframes
 forced while the camera stands still leave the window without baseline and the scale drifts).
 The trajectory is scale-free: evaluate it with Sim(3) alignment.
 """
@@ -46,7 +46,7 @@ class VoConfig:
     init_updates: int = 8
     init_motion_frac: float = 0.003  # of the width: median flow needed before initialising
     keyframe_flow_frac: float = 0.02  # of the image width: below this motion, drop the frame
-    max_keyframe_gap: int | None = None  # VIO: 3 (DESIGN.md); visual only: unbounded
+    max_keyframe_gap: int | None = None  # VIO: 3 (docs/conventions.md); visual only: unbounded
     motion_damping: float = 0.5
     damping: float = 1e-4
     edge_margin_px: float = 8.0
@@ -240,17 +240,11 @@ class VisualOdometry:
         """One front-end call on all edges, then ``ba_iters`` Gauss-Newton iterations; returns
         the edges and the front end's prediction (None without edges)."""
         g, cfg = self.graph, self.cfg
-        t0 = time.perf_counter()
-        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px)
-        t0 = self.times.add("edges", t0)
-        if len(edges) == 0:
+        matched = self._match()
+        if matched is None:
             return None
-        patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
-        pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
-        t0 = self.times.add("frontend", t0)
-        weight = pred.confidence.double() ** self.confidence_power
-        if cfg.robust:
-            weight = weight * self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
+        edges, pred, weight = matched
+        t0 = time.perf_counter()
         R, t, d = visual_gauss_newton(
             g.R, g.t, g.inv_depth, g.patch_uv, g.patch_local_frame(), edges.patch,
             edges.dst_local, pred.target_uv.double(), weight, self.K,
@@ -264,6 +258,23 @@ class VisualOdometry:
         self.times.edges += len(edges)
         self.times.rounds += 1
         return edges, pred
+
+    def _match(self) -> tuple[Edges, EdgeSet, torch.Tensor] | None:
+        """Edges of the window, the front end's prediction on them and the solver weights
+        (confidence ** power, Huber-reweighted); None without edges."""
+        g, cfg = self.graph, self.cfg
+        t0 = time.perf_counter()
+        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px)
+        t0 = self.times.add("edges", t0)
+        if len(edges) == 0:
+            return None
+        patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
+        pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
+        self.times.add("frontend", t0)
+        weight = pred.confidence.double() ** self.confidence_power
+        if cfg.robust:
+            weight = weight * self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
+        return edges, pred, weight
 
     def _log_edges(self, frame_id: int, edges: Edges, pred: EdgeSet) -> None:
         """Append the round's edges (int32 ids, float32 values) to :attr:`edge_log`."""

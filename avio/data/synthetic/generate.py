@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -144,8 +145,6 @@ _JOB: dict = {}
 
 def _worker_init(job: dict) -> None:
     """Set up a render process (spawned, not forked: OpenCV's thread pool is not fork-safe)."""
-    import cv2
-
     cv2.setNumThreads(1)  # the processes are the parallelism
     _JOB.clear()
     _JOB.update(job)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from avio.data.synthetic.trajectory import TrajectoryState
 from avio.data.types import ImuNoise
@@ -49,8 +50,6 @@ def interval_imu(states: TrajectoryState) -> tuple[np.ndarray, np.ndarray]:
 
     ``w_k = Log(R_k^T R_k+1) / dt`` and ``f_k = R_k^T ((v_k+1 - v_k) / dt - g_w)``.
     """
-    from scipy.spatial.transform import Rotation
-
     dt = np.diff(states.t)[:, None]
     R = states.R_wb
     dR = np.einsum("nji,njk->nik", R[:-1], R[1:])

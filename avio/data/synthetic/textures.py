@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+import skimage.data
 
 from avio.errors import ConfigError
 
@@ -32,8 +33,6 @@ _PAD = 2  # wrapped border (pixels) around every mip level
 
 def _load_gray(name: str) -> np.ndarray:
     """One scikit-image sample photo as float32 grey in [0, 255]."""
-    import skimage.data
-
     loader = getattr(skimage.data, name, None)
     if loader is None:
         raise ConfigError(f"unknown texture {name!r} (not in skimage.data)")

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import yaml
 
-from avio.data.csv_io import matrix_to_quat_wxyz
 from avio.data.types import ImuNoise, PinholeCamera
+from avio.geometry.so3_np import matrix_to_quat_wxyz
 
 IMU_HEADER = (
     "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"

@@ -1,5 +1,8 @@
 """How well a bias model explains real IMU: preintegration residuals against ground-truth states.
 
+``evaluate_bias_models`` (``scripts/imu_eval.py``) scores the zero, constant, online-learned and
+dataset biases on one sequence.
+
 Keyframes are ground-truth samples spaced by a fixed interval (0.1 s by default); each interval's
 IMU is cut with ``imu_between``. Velocities come from the 17-column ground truth, or, where only
 poses exist, from a Savitzky-Golay derivative of the positions (cubic, 0.05 s window, said so in
@@ -11,18 +14,25 @@ preintegration against GTSAM.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import gtsam
 import numpy as np
 import torch
 from scipy.signal import savgol_filter
 
+from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
 from avio.data.imu_interp import imu_between
 from avio.data.types import GroundTruth, ImuSamples
+from avio.errors import EvaluationError
+from avio.geometry import so3
 from avio.imu.params import ImuParams
 from avio.imu.preintegration import Preintegration, intervals_from_samples, preintegrate
 from avio.imu.residuals import imu_residual, residual_covariance
+from avio.learning.bias_net import BiasNet, BiasNormalization
+from avio.learning.imu_loss import OnlineBiasLearner, run_online
 
 
 @dataclass
@@ -72,7 +82,7 @@ def keyframe_states(
         t1 = min(t1, t0 + int(duration_s * 1e9))
     idx = np.nonzero((gt.t_ns >= t0) & (gt.t_ns <= t1))[0][::step]
     if idx.size < 2:
-        raise ValueError("fewer than two keyframes overlap the IMU and the ground truth")
+        raise EvaluationError("fewer than two keyframes overlap the IMU and the ground truth")
     # Drop keyframe pairs across ground-truth gaps (longer than 1.5 intervals).
     gaps = np.diff(gt.t_ns[idx]) > 1.5 * interval_s * 1e9
     if gaps.any():
@@ -143,7 +153,7 @@ def constant_bias_fit(
     n = max(1, int(np.searchsorted(kf.t_ns, kf.t_ns[0] + int(first_s * 1e9))))
     keep = np.nonzero(kf.valid[:n])[0]
     if keep.size == 0:
-        raise ValueError(f"no valid interval in the first {first_s} s to fit a constant bias")
+        raise EvaluationError(f"no valid interval in the first {first_s} s to fit a constant bias")
     sub = KeyframeStates(kf.t_ns[: n + 1], kf.R[: n + 1], kf.p[: n + 1], kf.v[: n + 1], None,
                          None, kf.velocity_source, kf.intervals[:n])
     sub = _select(sub, keep)
@@ -225,8 +235,6 @@ def _gtsam_bias_jacobians(pim: gtsam.PreintegratedImuMeasurements) -> np.ndarray
     At the identity state ``predict`` is ``retract(I, xi)`` with xi affine in the bias, and its
     bias Jacobian is diag(Jr(theta), R^T, R^T) times the one wanted: undo that map.
     """
-    from avio.geometry import so3
-
     H1, H2 = np.zeros((9, 9), order="F"), np.zeros((9, 6), order="F")
     pim.predict(gtsam.NavState(), pim.biasHat(), H1, H2)
     theta = torch.as_tensor(pim.preintegrated()[:3])
@@ -243,8 +251,6 @@ def time_preintegration(
     dtype: torch.dtype = torch.float32,
 ) -> float:
     """Median seconds of one forward + backward preintegration of a window (sum of outputs)."""
-    import time
-
     rng = np.random.default_rng(0)
     acc = torch.tensor(rng.normal(size=(n_intervals, n_samples, 3)) + [9.81, 0, 0], dtype=dtype)
     gyro = torch.tensor(rng.normal(size=(n_intervals, n_samples, 3)) * 0.3, dtype=dtype)
@@ -258,3 +264,53 @@ def time_preintegration(
         (pre.dR.sum() + pre.dp.sum() + pre.dv.sum() + pre.cov.sum()).backward()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def evaluate_bias_models(
+    seq_dir: str | Path, interval_s: float = 0.1, const_seconds: float = 10.0, lr: float = 1e-4,
+    hidden: int = 64, seed: int = 0, duration_s: float | None = None, recursive: bool = True,
+    progress: bool = False,
+) -> dict:
+    """Residual RMS of each bias model on one ASL sequence with ground truth (``mav0/...``).
+
+    Models: ``zero``; ``constant`` (fitted on the first ``const_seconds``); ``learned`` (the
+    predictor learning online in one pass, its previous-bias input held at the constant
+    estimate, the initialiser's output, since no VIBA runs here); ``learned_recursive`` (the
+    same, fed back its own previous prediction); ``oracle`` (dataset bias, 17-column only).
+    """
+    seq_dir = Path(seq_dir)
+    mav = seq_dir / "mav0"
+    imu = read_imu_csv(mav / "imu0" / "data.csv")
+    params = ImuParams.from_noise(read_imu_noise(mav / "imu0" / "sensor.yaml"))
+    gt = read_groundtruth(mav / "state_groundtruth_estimate0" / "data.csv")
+    kf = keyframe_states(gt, imu, interval_s=interval_s, duration_s=duration_s)
+    z = np.zeros(3)
+    out: dict = {"n_intervals": len(kf), "n_valid": int(kf.valid.sum()),
+                 "velocity_source": kf.velocity_source,
+                 "duration_s": float((kf.t_ns[-1] - kf.t_ns[0]) * 1e-9)}
+    out["max_abs_diff_vs_gtsam"] = max_abs_diff_vs_gtsam(kf, params)
+    valid = kf.valid
+    models = {"zero": rms(residuals_at(kf, z, z, params), valid)}
+    ca, cg = constant_bias_fit(kf, params, first_s=const_seconds)
+    out["constant_bias"] = {"acc": ca.tolist(), "gyro": cg.tolist()}
+    models["constant"] = rms(residuals_at(kf, ca, cg, params), valid)
+    acc, gyro, dt, mask = intervals_from_samples(kf.intervals)
+    states = kf.pairs()
+    variants = [("learned", False)] + ([("learned_recursive", True)] if recursive else [])
+    for name, feedback in variants:
+        torch.manual_seed(seed)
+        net = BiasNet(hidden, BiasNormalization.from_samples(imu))
+        learner = OnlineBiasLearner(net, params, lr=lr)
+        t0 = time.perf_counter()
+        ba, bg, losses = run_online(learner, acc, gyro, dt, mask, states, torch.as_tensor(ca),
+                                    torch.as_tensor(cg), feedback=feedback, progress=progress,
+                                    learn_mask=valid)
+        step_s = (time.perf_counter() - t0) / len(kf)
+        models[name] = rms(residuals_at(kf, ba.double().numpy(), bg.double().numpy(), params),
+                           valid)
+        models[name]["step_ms"] = 1e3 * step_s
+        models[name]["final_bias"] = {"acc": ba[-1].tolist(), "gyro": bg[-1].tolist()}
+    if kf.ba is not None:
+        models["oracle"] = rms(residuals_at(kf, kf.ba[:-1], kf.bg[:-1], params), valid)
+    out["models"] = models
+    return out

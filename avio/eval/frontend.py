@@ -19,10 +19,11 @@ from scipy.stats import spearmanr
 from tqdm import tqdm
 
 from avio.frontend.edges import Frontend, PatchSet
+from avio.geometry.projection import reproject
+from avio.learning.edge_problem import Perturbation, TrainSettings, build_problem
 from avio.learning.encoder import normalize_image
 from avio.learning.flow_data import ClipDataset, FlowSequence
 from avio.learning.patchify import gradient_score
-from avio.learning.pretrain import Perturbation, TrainSettings, build_problem, transform_points
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,9 @@ def evaluate(frontend: Frontend, sequences: list[FlowSequence], protocol: EvalPr
             score = gradient_score(normalize_image(clip.images))
             pb = build_problem(clip, score, protocol.patches, settings, gen)
             src = pb.patch_frame[pb.edge_patch]
-            init_uv, front, _ = transform_points(pb.R0, pb.t0, clip.T_bc, clip.intrinsics,
-                                                 pb.patch_uv[pb.edge_patch], pb.d0[pb.edge_patch],
-                                                 src, pb.edge_dst)
+            init_uv, front = reproject(pb.R0, pb.t0, clip.T_bc, clip.intrinsics,
+                                       pb.patch_uv[pb.edge_patch], pb.d0[pb.edge_patch], src,
+                                       pb.edge_dst)
             epe0 = (init_uv - pb.gt_uv).norm(dim=-1)
             h, w = clip.images.shape[1:]
             in_img = ((init_uv[:, 0] >= 0) & (init_uv[:, 0] <= w - 1) & (init_uv[:, 1] >= 0)

@@ -1,10 +1,11 @@
 """Synthetic sliding windows: a smooth trajectory, a random 3-D scene, noisy edges and IMU.
 
-Used by the solver agreement tests, ``scripts/compare_solvers.py`` and the speed measurements
-until windows recorded from a real run are available. Ground truth is perturbed by realistic
-noise (pose, velocity, inverse depth, bias); edges come from the true depth plus pixel noise and
-a fraction of gross outliers (with low confidence), IMU from the analytic trajectory plus
-EuRoC-like white noise and a constant per-window bias.
+A benchmark fixture, shipped in the package because ``scripts/compare_solvers.py``,
+``avio.eval.benchmark`` and ``avio.eval.profiling`` build their windows with it; the solver tests
+use it too. Windows recorded from a real run (``backend.window.save_window``) can replace it.
+Ground truth is perturbed by realistic noise (pose, velocity, inverse depth, bias); edges come
+from the true depth plus pixel noise and a fraction of gross outliers (with low confidence), IMU
+from the analytic trajectory plus EuRoC-like white noise and a constant per-window bias.
 """
 
 from __future__ import annotations
@@ -15,6 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from avio.backend.window import ImuConfig, Window
+from avio.data.calibration import read_camera_calibration
+from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
+from avio.data.imu_interp import imu_between
+from avio.data.sequence import asl_mav0, find_calibration, find_groundtruth, find_imu_noise
+from avio.errors import DataError, GroundTruthError
 from avio.geometry.so3_np import so3_exp, so3_log
 
 EUROC_T_BC = np.array([
@@ -205,12 +211,6 @@ def windows_from_sequence(
     Keyframes are every ``frames_per_keyframe`` camera frames; the windows are spread evenly
     over the part of the sequence covered by ground truth and IMU.
     """
-    from avio.data.calibration import read_camera_calibration
-    from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
-    from avio.data.imu_interp import imu_between
-    from avio.data.sequence import asl_mav0, find_calibration, find_groundtruth, find_imu_noise
-    from avio.errors import DataError, GroundTruthError
-
     root = Path(root)
     mav0 = asl_mav0(root)
     calib_path = find_calibration(root)

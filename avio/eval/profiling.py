@@ -1,11 +1,11 @@
 """Timings of one tracking step of both back ends, split where the time goes.
 
-    python -m avio.backend.profiling [--preset cpu full] [--mode learned] [--repeats 7]
+    python -m avio.eval.profiling [--preset cpu full] [--mode learned] [--repeats 7]
 
 Per preset (synthetic window of ``synthetic_windows.PRESETS``): the GTSAM step (build +
 ``config.iters`` GN iterations, fast path and, with ``--reference``, the all-CustomFactor
 path) and its parts, the torch preintegration and the torch GN forward and backward (a scalar
-of the solution w.r.t. targets, weights and predicted biases, as ``backend.compare``).
+of the solution w.r.t. targets, weights and predicted biases, as ``avio.eval.solver_compare``).
 Each number is the minimum over the repeats of both wall time and process CPU time (ms):
 on a shared machine CPU time is the steadier one; both are reported.
 """
@@ -21,8 +21,8 @@ import torch
 
 from avio.backend import gtsam_window as gw
 from avio.backend.problem import MODES, SolveConfig
-from avio.backend.synthetic_windows import PRESETS, make_synthetic_window
 from avio.backend.torch_ba import TorchWindow, preintegrate_window, window_gauss_newton
+from avio.eval.synthetic_windows import PRESETS, make_synthetic_window
 from avio.timing import sample_times
 
 

@@ -1,9 +1,9 @@
 """Run the GTSAM window and the torch replica from the same start and measure how they differ.
 
-Used by ``scripts/compare_solvers.py``: per window, both solvers run ``config.iters`` GN
-iterations; the state differences, the timings (GTSAM: build + linearise + solve; torch:
-forward, and backward of a scalar of the solution w.r.t. targets, weights, predicted biases)
-and both final costs are collected.
+Used by ``scripts/compare_solvers.py`` and ``avio.eval.benchmark``: per window, both solvers
+run ``config.iters`` GN iterations; the state differences, the timings (GTSAM: build +
+linearise + solve; torch: forward, and backward of a scalar of the solution w.r.t. targets,
+weights, predicted biases) and both final costs are collected.
 """
 
 from __future__ import annotations

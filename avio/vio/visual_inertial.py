@@ -1,0 +1,618 @@
+"""Monocular visual-inertial odometry: the paper's tracking loop (Sec. 3.1, 3.3, Fig. 2).
+
+Per frame, once initialised: the bias of the new IMU interval is predicted (the bias GRU from
+the interval's samples and the previous VIBA bias, or the VIBA bias itself in random-walk mode),
+the new state is propagated by the IMU at that bias, patches and edges are added, the front end
+predicts the matches once, and the 10-keyframe window is solved by two Gauss-Newton iterations
+of visual-inertial bundle adjustment (GTSAM, or the torch replica: the same window, the same
+factors). Keyframes are culled as DPVO culls them but never more than ``max_keyframe_gap``
+frames apart; the IMU interval across a culled frame is re-cut from the raw samples. When the
+oldest keyframe leaves, the window is held by priors on its successor (``window_prior``: an
+anchor at the current estimate, or the marginalised IMU chain; see :class:`VioConfig`).
+
+Initialisation (:meth:`VisualInertialOdometry.track` before ``initialised``):
+- *static*: the first ``static_window_s`` of IMU are still -> gravity direction and gyro bias
+  from the IMU, zero velocity; metric scale comes from the IMU once the camera moves;
+- *dynamic*: otherwise the visual-only bootstrap (``VisualOdometry``) runs until it has tracked
+  ``init_window_s`` seconds; then visual-inertial alignment (gyro bias, velocities, gravity,
+  scale) gives a gravity-aligned metric map; refused alignments are logged and retried.
+Frames before initialisation keep their bootstrap poses mapped into the metric world, so the
+trajectory covers the whole sequence.
+
+Standing still (still IMU and near-zero image motion) puts a zero-velocity prior on the frame.
+Losing track (too few edges, a non-finite or exploding solve) restarts the window from the
+newest IMU-propagated state; the count is reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from avio.backend.gtsam_window import solve_window
+from avio.backend.marginalization import marginalize_oldest
+from avio.backend.problem import SolveConfig
+from avio.backend.torch_ba import TorchWindow, window_gauss_newton
+from avio.backend.window import ImuConfig, MarginalPrior, Window
+from avio.data.types import ImuSamples
+from avio.errors import AvioError, ConfigError
+from avio.frontend.edges import Frontend
+from avio.imu.params import ImuParams
+from avio.imu.propagation import propagate
+from avio.learning.bias_net import BiasNet
+from avio.vio.alignment import align_visual_inertial
+from avio.vio.imu_buffer import ImuBuffer, padded_intervals
+from avio.vio.patch_graph import Edges
+from avio.vio.pose_history import PoseHistory
+from avio.vio.static_init import is_still, static_initialize
+from avio.vio.visual_odometry import VisualOdometry, VoConfig
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("gtsam", "torch")
+BIAS_MODELS = ("learned", "random-walk")
+
+
+@dataclass(frozen=True)
+class VioConfig:
+    """Visual-inertial tracking parameters; ``tracking`` holds the visual ones (patches,
+    front-end weighting, the bootstrap's visual-only solver)."""
+
+    tracking: VoConfig = field(default_factory=lambda: VoConfig(max_keyframe_gap=3))
+    backend: str = "gtsam"
+    imu_bias: str = "learned"
+    ba_iters: int = 2  # Gauss-Newton iterations of VIBA per frame (the paper's two)
+    init_ba_iters: int = 6  # the full VIBA right after initialisation
+    damping: float = 1e-4
+    # dynamic initialisation
+    init_window_s: float = 1.5  # bootstrap seconds before the first alignment
+    init_retry_s: float = 0.25
+    init_max_window_s: float = 3.0  # the alignment uses at most the last this many seconds
+    init_min_scale: float = 1e-3
+    init_max_gravity_error: float = 0.1  # relative |g| error of the unconstrained solve
+    init_max_residual: float = 0.1  # m/s, RMS of the alignment's velocity equations
+    init_max_scale_std: float = 0.2  # relative std of the aligned scale (VIBA refines it)
+    # static initialisation
+    static_window_s: float = 1.0
+    # standing still
+    still_window_s: float = 0.5  # IMU seconds judged for stillness (>= 8 blocks of 50 ms)
+    still_flow_px: float = 1.0  # median image motion across the window below this: at rest
+    zero_velocity_sigma: float = 0.01  # m/s
+    # gauge of a fresh window (no marginalisation prior yet)
+    first_rot_sigma: float = 1e-3
+    first_trans_sigma: float = 1e-3
+    first_vel_sigma: float = 0.1
+    # What holds the window when its oldest keyframe leaves. "anchor" (default): priors on the
+    # (new) oldest keyframe's pose (first_*_sigma) and velocity at its current estimate, as
+    # DPVO fixes its oldest poses. "marginal": the oldest keyframe's IMU factor, bias prior and
+    # previous prior marginalised into a prior on its successor, re-centred at the current
+    # estimate (its own mean is IMU dead reckoning: no visual factor enters it, since the
+    # patches leave with the keyframe). Measured on synthetic rooms with exact matches,
+    # "marginal" is 2-5x worse: its position information decays, the window's gauge loosens.
+    window_prior: str = "anchor"
+    # losing track
+    min_edges: int = 40
+    max_median_residual_frac: float = 0.05  # of the image width, after the solve
+    max_speed: float = 20.0  # m/s: faster is a diverged solve
+    # learned-bias prior (paper Eq. 11-12)
+    bias_prior_sigma_acc: float = 0.02
+    bias_prior_sigma_gyro: float = 0.002
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.window_prior not in ("anchor", "marginal"):
+            raise ConfigError(f"window_prior must be 'anchor' or 'marginal', got "
+                              f"{self.window_prior!r}")
+        if self.imu_bias not in BIAS_MODELS:
+            raise ConfigError(f"imu_bias must be one of {BIAS_MODELS}, got {self.imu_bias!r}")
+        gap = self.tracking.max_keyframe_gap
+        if gap is None or gap < 2:
+            raise ConfigError("VIO needs tracking.max_keyframe_gap >= 2 (the paper's 3)")
+        if self.ba_iters < 1 or self.init_ba_iters < 1 or self.min_edges < 1:
+            raise ConfigError("ba_iters, init_ba_iters and min_edges must be >= 1")
+        for name in ("init_window_s", "init_retry_s", "init_max_window_s", "static_window_s",
+                     "still_window_s", "zero_velocity_sigma", "first_rot_sigma",
+                     "first_trans_sigma", "first_vel_sigma", "bias_prior_sigma_acc",
+                     "bias_prior_sigma_gyro", "max_speed", "max_median_residual_frac",
+                     "init_max_scale_std", "init_max_residual"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.init_max_window_s < self.init_window_s:
+            raise ConfigError("init_max_window_s must be >= init_window_s")
+
+    @property
+    def solve_mode(self) -> str:
+        """The backend's solve mode of ``imu_bias``."""
+        return "learned" if self.imu_bias == "learned" else "random_walk"
+
+
+@dataclass
+class KeyframeState:
+    """A keyframe's state besides its pose (which the patch graph holds)."""
+
+    v: np.ndarray
+    ba: np.ndarray
+    bg: np.ndarray
+    bpa: np.ndarray  # predicted bias of the interval that starts here (and its prior mean)
+    bpg: np.ndarray
+    still: bool = False
+
+
+class VisualInertialOdometry(VisualOdometry):
+    """Feeds undistorted frames and their IMU through the front end and the VIBA window."""
+
+    def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
+                 image_size: tuple[int, int], imu_params: ImuParams,
+                 config: VioConfig | None = None, bias_net: BiasNet | None = None,
+                 record_edges: bool = False) -> None:
+        self.vcfg = config or VioConfig()
+        super().__init__(frontend, intrinsics, T_bc, image_size, self.vcfg.tracking,
+                         record_edges=record_edges)
+        self.params = imu_params
+        self.imu_cfg = ImuConfig(
+            acc_noise_density=imu_params.acc_noise_density,
+            gyro_noise_density=imu_params.gyro_noise_density,
+            acc_random_walk=imu_params.acc_random_walk,
+            gyro_random_walk=imu_params.gyro_random_walk,
+            integration_sigma=imu_params.integration_sigma,
+            gravity=float(-imu_params.gravity[2]),
+            bias_prior_sigma_acc=self.vcfg.bias_prior_sigma_acc,
+            bias_prior_sigma_gyro=self.vcfg.bias_prior_sigma_gyro)
+        self.solve_cfg = SolveConfig(
+            mode=self.vcfg.solve_mode, iters=self.vcfg.ba_iters, damping=self.vcfg.damping,
+            first_rot_sigma=self.vcfg.first_rot_sigma,
+            first_trans_sigma=self.vcfg.first_trans_sigma,
+            first_vel_sigma=self.vcfg.first_vel_sigma,
+            zero_velocity_sigma=self.vcfg.zero_velocity_sigma)
+        if self.vcfg.imu_bias == "learned":
+            self.bias_net = bias_net if bias_net is not None else BiasNet()
+            self.bias_net.eval()
+        else:
+            self.bias_net = None
+        self.T_bc_np = np.asarray(T_bc, dtype=np.float64)
+        self.imu = ImuBuffer()
+        self.states: dict[int, KeyframeState] = {}
+        self.prior: MarginalPrior | None = None
+        self.vio_ready = False
+        self.init: dict | None = None
+        self.init_attempts: list[dict] = []
+        self.reinitialisations: list[dict] = []
+        self.keyframe_log: list[dict] = []
+        self.zero_velocity_frames = 0
+        self._first_t_ns: int | None = None
+        self._first_id: int | None = None
+        self._vo_start: tuple[int, int] | None = None  # (frame id, t_ns) of the VO bootstrap
+        self._last_attempt_ns: int | None = None
+        self._guessed: set[int] = set()  # frames given their predecessor's pose before init
+
+    # ----------------------------------------------------------------------------- tracking
+    def track(self, frame_id: int, t_ns: int, image: np.ndarray,
+              imu: ImuSamples | None = None) -> None:
+        """Process one undistorted grey frame with the IMU samples since the previous frame."""
+        if imu is None:
+            raise ConfigError("visual-inertial tracking needs the IMU of every frame")
+        self.imu.add(frame_id, imu)
+        if self._first_t_ns is None:
+            self._first_t_ns, self._first_id = int(t_ns), int(frame_id)
+        if self.vio_ready:
+            self._track_vio(frame_id, t_ns, image)
+        else:
+            super().track(frame_id, t_ns, image)
+            self._try_initialise(frame_id, t_ns)
+        if self.vio_ready:
+            self.imu.prune_before(self.graph.frame_ids[0])
+        else:  # the alignment looks back up to init_max_window_s
+            self.imu.prune_older_than(int(t_ns) - int((self.vcfg.init_max_window_s + 1) * 1e9))
+
+    def _track_vio(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
+        g, cfg = self.graph, self.vcfg
+        t0 = time.perf_counter()
+        self.frontend.add_frame(frame_id, image)
+        t0 = self.times.add("encode", t0)
+        last = g.frame_ids[-1]
+        s = self.states[last]
+        samples = self.imu.between(last, frame_id)
+        # The newest keyframe's bias has no IMU factor yet (learned mode): the latest VIBA
+        # estimate that saw an IMU interval is its predecessor's.
+        ref = self.states[g.frame_ids[-2]] if len(g) >= 2 and self.bias_net else s
+        bpa, bpg = self._predict_bias(samples, ref.ba, ref.bg)
+        s.bpa, s.bpg = bpa, bpg
+        if self.bias_net is not None:
+            s.ba, s.bg = bpa.copy(), bpg.copy()
+        R, p, v = propagate(g.R[-1].numpy(), g.t[-1].numpy(), s.v, samples, bpa, bpg,
+                            self.params)
+        g.add_frame(frame_id, t_ns, torch.as_tensor(R), torch.as_tensor(p))
+        self.states[frame_id] = KeyframeState(v, bpa.copy(), bpg.copy(), bpa.copy(),
+                                              bpg.copy())
+        uv = self.frontend.select_patches(frame_id, self.cfg.patches_per_frame, self.gen)
+        d = torch.full((uv.shape[0],), self._recent_inv_depth(), dtype=torch.float64)
+        g.add_patches(frame_id, uv.double(), d)
+        t0 = self.times.add("propagate", t0)
+        last_round = None
+        for _ in range(self.cfg.updates):
+            last_round = self._vio_round(cfg.ba_iters, detect_still=True)
+            if last_round is None:
+                break
+        if (self.edge_log is not None and last_round is not None
+                and frame_id % self.edge_log.every == 0):
+            self._log_edges(frame_id, *last_round[:2])
+        if last_round is None:
+            self._reinitialise(frame_id, "tracking lost")
+        t0 = time.perf_counter()
+        self._keyframe_step()
+        while len(g) > self.cfg.window:
+            self._retire_oldest()
+        self.times.add("bookkeeping", t0)
+        self.times.frames += 1
+
+    def _predict_bias(self, samples: ImuSamples, ba: np.ndarray, bg: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Bias of the interval ``samples``: the GRU's prediction from the previous VIBA bias
+        (learned) or that bias itself (random walk)."""
+        if self.bias_net is None:
+            return ba.copy(), bg.copy()
+        acc, gyro, _, mask = padded_intervals([samples])
+        with torch.no_grad():
+            pa, pg = self.bias_net(torch.as_tensor(acc, dtype=torch.float32),
+                                   torch.as_tensor(gyro, dtype=torch.float32),
+                                   torch.as_tensor(mask),
+                                   torch.as_tensor(ba[None], dtype=torch.float32),
+                                   torch.as_tensor(bg[None], dtype=torch.float32))
+        return pa[0].double().numpy(), pg[0].double().numpy()
+
+    def _vio_round(self, iters: int, detect_still: bool = False
+                   ) -> tuple[Edges, object, torch.Tensor] | None:
+        """Front end on all edges, then ``iters`` GN iterations of VIBA; None when track is
+        lost (too few edges, a non-finite or implausible solution: the window is unchanged)."""
+        g = self.graph
+        matched = self._match()
+        if matched is None or len(matched[0]) < self.vcfg.min_edges:
+            return None
+        edges, pred, weight = matched
+        if detect_still:
+            self._detect_still(edges, pred.target_uv.double())
+        t0 = time.perf_counter()
+        window = self._window(edges, pred.target_uv.double(), weight)
+        try:
+            out = self._solve(window, iters)
+        except AvioError as exc:
+            log.warning("VIBA failed at frame %d: %s", g.frame_ids[-1], exc)
+            self.times.add("solver", t0)
+            return None
+        self.times.add("solver", t0)
+        if not self._plausible(out, edges, pred.target_uv.double()):
+            return None
+        self._read_back(out)
+        self.times.edges += len(edges)
+        self.times.rounds += 1
+        return edges, pred, weight
+
+    def _detect_still(self, edges: Edges, target_uv: torch.Tensor) -> None:
+        """Flag the newest frame as standing still when the IMU of the last
+        ``still_window_s`` is still and the oldest window frame's patches barely moved into it
+        (a baseline of at least ``still_window_s``: slow starts are not mistaken for rest)."""
+        g = self.graph
+        newest = g.frame_ids[-1]
+        if len(g) < 2:
+            return
+        recent = self.imu.recent(newest, self.vcfg.still_window_s)
+        if not is_still(recent):
+            return
+        oldest = g.frame_ids[0]  # the longest baseline the window has
+        if (g.t_ns[-1] - g.t_ns[0]) * 1e-9 < self.vcfg.still_window_s:
+            return
+        src = g.patch_frame[edges.patch]
+        sel = (src == oldest) & (edges.dst_id == newest)
+        if not bool(sel.any()):
+            return
+        flow = (target_uv[sel] - g.patch_uv[edges.patch[sel]]).norm(dim=-1)
+        if float(flow.median()) < self.vcfg.still_flow_px:
+            self.states[newest].still = True
+            self.states[newest].v = np.zeros(3)
+            self.zero_velocity_frames += 1
+
+    def _window(self, edges: Edges, target_uv: torch.Tensor, weight: torch.Tensor) -> Window:
+        """The backend's Window of the current graph, states, matches and IMU."""
+        g = self.graph
+        ids = g.frame_ids
+        st = [self.states[f] for f in ids]
+        intervals = [self.imu.between(a, b) for a, b in zip(ids[:-1], ids[1:], strict=True)]
+        if intervals:
+            acc, gyro, dt, mask = padded_intervals(intervals)
+        else:
+            acc, gyro, dt, mask = (np.zeros((0, 1, 3)), np.zeros((0, 1, 3)), np.ones((0, 1)),
+                                   np.zeros((0, 1), dtype=bool))
+        stack = lambda name: np.stack([getattr(s, name) for s in st])  # noqa: E731
+        return Window(
+            t_ns=np.asarray(g.t_ns, dtype=np.int64), R_wb=g.R.numpy().copy(),
+            t_wb=g.t.numpy().copy(), v_w=stack("v"), bias_acc=stack("ba"),
+            bias_gyro=stack("bg"), inv_depth=g.inv_depth.numpy().copy(),
+            patch_uv=g.patch_uv.numpy().copy(),
+            patch_frame=g.patch_local_frame().numpy().astype(np.int64),
+            edge_patch=edges.patch.numpy().astype(np.int64),
+            edge_dst=edges.dst_local.numpy().astype(np.int64),
+            target_uv=target_uv.numpy().copy(), weight=weight.numpy().copy(),
+            intrinsics=self.K.numpy().copy(),
+            image_size=np.array(self.size, dtype=np.float64), T_bc=self.T_bc_np.copy(),
+            imu_acc=acc, imu_gyro=gyro, imu_dt=dt, imu_mask=mask,
+            bias_pred_acc=stack("bpa"), bias_pred_gyro=stack("bpg"), imu=self.imu_cfg,
+            prior=self.prior, zero_velocity=np.array([s.still for s in st], dtype=bool))
+
+    def _solve(self, window: Window, iters: int) -> Window:
+        """``iters`` GN iterations of VIBA on ``window`` with the configured backend."""
+        cfg = dataclasses.replace(self.solve_cfg, iters=iters)
+        if self.vcfg.backend == "gtsam":
+            return solve_window(window, cfg, with_cost=False).window
+        tw = TorchWindow.from_window(window, random_walk=cfg.mode == "random_walk")
+        sol = window_gauss_newton(tw, cfg)
+        return window.with_states(*(x.detach().numpy() for x in (
+            sol.R_wb, sol.t_wb, sol.v_w, sol.bias_acc, sol.bias_gyro, sol.inv_depth)))
+
+    def _plausible(self, out: Window, edges: Edges, target_uv: torch.Tensor) -> bool:
+        """False for a non-finite, too fast or badly fitting solution (lost track)."""
+        arrays = (out.R_wb, out.t_wb, out.v_w, out.bias_acc, out.bias_gyro, out.inv_depth)
+        if not all(np.isfinite(a).all() for a in arrays):
+            log.warning("VIBA gave non-finite states at frame %d", self.graph.frame_ids[-1])
+            return False
+        if float(np.linalg.norm(out.v_w, axis=1).max()) > self.vcfg.max_speed:
+            log.warning("VIBA speed above %.1f m/s at frame %d", self.vcfg.max_speed,
+                        self.graph.frame_ids[-1])
+            return False
+        from avio.geometry.projection import reproject
+
+        src = torch.as_tensor(out.patch_frame)[edges.patch]
+        uv, front = reproject(torch.as_tensor(out.R_wb), torch.as_tensor(out.t_wb),
+                              self.T_bc, self.K, torch.as_tensor(out.patch_uv)[edges.patch],
+                              torch.as_tensor(out.inv_depth)[edges.patch].clamp_min(1e-6),
+                              src, edges.dst_local)
+        res = (uv - target_uv).norm(dim=-1)[front]
+        if res.numel() == 0 or float(res.median()) > (self.vcfg.max_median_residual_frac
+                                                       * self.size[0]):
+            log.warning("VIBA residuals exploded at frame %d", self.graph.frame_ids[-1])
+            return False
+        return True
+
+    def _read_back(self, out: Window) -> None:
+        """Write a solution's states into the graph and the keyframe states."""
+        g, cfg = self.graph, self.cfg
+        g.R = torch.as_tensor(out.R_wb, dtype=torch.float64)
+        g.t = torch.as_tensor(out.t_wb, dtype=torch.float64)
+        g.inv_depth = torch.as_tensor(out.inv_depth, dtype=torch.float64).clamp(
+            cfg.min_inv_depth, cfg.max_inv_depth)
+        for k, fid in enumerate(g.frame_ids):
+            s = self.states[fid]
+            s.v, s.ba, s.bg = out.v_w[k].copy(), out.bias_acc[k].copy(), out.bias_gyro[k].copy()
+
+    # --------------------------------------------------------------------------- keyframes
+    def _keyframe_step(self) -> None:
+        """DPVO's culling (never more than ``max_keyframe_gap`` frames apart); the culled
+        frame's state leaves with it (its IMU is re-cut across it from the raw samples)."""
+        super()._keyframe_step()
+        if self.vio_ready:
+            self._forget_states()
+
+    def _retire_oldest(self) -> None:
+        """The oldest keyframe leaves: after initialisation, its IMU factor, bias prior and the
+        previous prior are marginalised into a prior on its successor."""
+        if self.vio_ready and len(self.graph) >= 2:
+            if self.vcfg.window_prior == "marginal":
+                self.prior = self._marginal_prior()
+            self._log_keyframe(0)
+        super()._retire_oldest()
+        if self.vio_ready:
+            self._forget_states()
+
+    def _marginal_prior(self) -> MarginalPrior | None:
+        """Prior on keyframe 1 left by marginalising keyframe 0 from its non-visual factors."""
+        g = self.graph
+        a, b = g.frame_ids[0], g.frame_ids[1]
+        sa, sb = self.states[a], self.states[b]
+        acc, gyro, dt, mask = padded_intervals([self.imu.between(a, b)])
+        two = Window(
+            t_ns=np.array(g.t_ns[:2], dtype=np.int64), R_wb=g.R[:2].numpy().copy(),
+            t_wb=g.t[:2].numpy().copy(), v_w=np.stack([sa.v, sb.v]),
+            bias_acc=np.stack([sa.ba, sb.ba]), bias_gyro=np.stack([sa.bg, sb.bg]),
+            inv_depth=np.zeros(0), patch_uv=np.zeros((0, 2)),
+            patch_frame=np.zeros(0, dtype=np.int64), edge_patch=np.zeros(0, dtype=np.int64),
+            edge_dst=np.zeros(0, dtype=np.int64), target_uv=np.zeros((0, 2)),
+            weight=np.zeros((0, 2)), intrinsics=self.K.numpy().copy(),
+            image_size=np.array(self.size, dtype=np.float64), T_bc=self.T_bc_np,
+            imu_acc=acc, imu_gyro=gyro, imu_dt=dt, imu_mask=mask,
+            bias_pred_acc=np.stack([sa.bpa, sb.bpa]), bias_pred_gyro=np.stack([sa.bpg, sb.bpg]),
+            imu=self.imu_cfg, prior=self._prior_on_oldest(),
+            zero_velocity=np.array([sa.still, sb.still]))
+        try:
+            prior = marginalize_oldest(two, self.solve_cfg).prior
+        except AvioError as exc:
+            log.warning("marginalisation failed (%s); the window keeps no prior", exc)
+            return None
+        prior.b = np.zeros_like(prior.b)
+        return prior
+
+    def _prior_on_oldest(self) -> MarginalPrior | None:
+        """The current prior when it lies on keyframe 0 only (else None: it is dropped)."""
+        p = self.prior
+        if p is None or not np.array_equal(p.frames, [0]):
+            return None
+        return p
+
+    def _forget_states(self) -> None:
+        live = set(self.graph.frame_ids)
+        for fid in [f for f in self.states if f not in live]:
+            del self.states[fid]
+
+    def _log_keyframe(self, k: int) -> None:
+        g = self.graph
+        fid = g.frame_ids[k]
+        s = self.states[fid]
+        self.keyframe_log.append({
+            "frame": fid, "t_ns": g.t_ns[k], "p": g.t[k].numpy().copy(),
+            "R": g.R[k].numpy().copy(), "v": s.v.copy(), "ba": s.ba.copy(), "bg": s.bg.copy(),
+            "still": s.still})
+
+    def keyframes(self) -> list[dict]:
+        """Every keyframe's last state (those that left the window, then the window's)."""
+        current = []
+        for k in range(len(self.graph)):
+            if self.graph.frame_ids[k] in self.states:
+                self._log_keyframe(k)
+                current.append(self.keyframe_log.pop())
+        return self.keyframe_log + current
+
+    # --------------------------------------------------------------------- initialisation
+    def _drop_newest_while_static(self) -> None:
+        """As the bootstrap drops it, and remember it: its pose (its predecessor's) is no
+        estimate, so the alignment leaves it out."""
+        self._guessed.add(self.graph.frame_ids[-1])
+        super()._drop_newest_while_static()
+
+    def _try_initialise(self, frame_id: int, t_ns: int) -> None:
+        """Static initialisation when the first seconds are still, else dynamic alignment
+        once the visual bootstrap has tracked long enough; refusals are logged and retried."""
+        cfg = self.vcfg
+        if self.initialized and self._vo_start is None:
+            self._vo_start = (self.graph.frame_ids[0], self.graph.t_ns[0])
+        elapsed = (t_ns - self._first_t_ns) * 1e-9
+        if self.init_attempts == [] and not self.initialized and elapsed >= cfg.static_window_s:
+            samples = self.imu.since(self._first_id, frame_id)
+            st = static_initialize(samples, gravity=float(-self.params.gravity[2]))
+            self.init_attempts.append({"kind": "static", "frame": frame_id, "t_s": elapsed,
+                                       "ok": st is not None,
+                                       "reason": "" if st is not None else "IMU not still"})
+            if st is not None:
+                self._static_init(frame_id, t_ns, st)
+                return
+        if not self.initialized or self._vo_start is None:
+            return
+        span = (t_ns - self._vo_start[1]) * 1e-9
+        if span < cfg.init_window_s:
+            return
+        if self._last_attempt_ns is not None and (t_ns - self._last_attempt_ns) * 1e-9 < \
+                cfg.init_retry_s:
+            return
+        self._last_attempt_ns = int(t_ns)
+        self._dynamic_init(frame_id, t_ns)
+
+    def _static_init(self, frame_id: int, t_ns: int, st) -> None:  # noqa: ANN001
+        """Every frame so far at rest in a gravity-aligned world: R from gravity, p = 0,
+        v = 0, gyro bias from the IMU; zero-velocity priors until the camera moves."""
+        g = self.graph
+        R0 = torch.as_tensor(np.asarray(st.R_wb, dtype=np.float64))
+        zero = torch.zeros(3, dtype=torch.float64)
+        hist = PoseHistory()
+        for fid, tt in self.history.t_ns.items():
+            hist.set_absolute(fid, tt, R0, zero)
+        self.history = hist
+        g.R = R0.expand(len(g), 3, 3).clone()
+        g.t = torch.zeros(len(g), 3, dtype=torch.float64)
+        ba = np.asarray(st.bias_acc, dtype=np.float64)
+        bg = np.asarray(st.bias_gyro, dtype=np.float64)
+        self.states = {fid: KeyframeState(np.zeros(3), ba.copy(), bg.copy(), ba.copy(),
+                                          bg.copy(), still=True) for fid in g.frame_ids}
+        self.initialized = True
+        self._finish_init("static", frame_id, t_ns, {})
+
+    def _dynamic_init(self, frame_id: int, t_ns: int) -> None:
+        """Visual-inertial alignment of the bootstrap's frames since it started."""
+        cfg = self.vcfg
+        window = {fid: (self.graph.R[k], self.graph.t[k])
+                  for k, fid in enumerate(self.graph.frame_ids)}
+        times = {**self.history.t_ns, **dict(zip(self.graph.frame_ids, self.graph.t_ns,
+                                                  strict=True))}
+        lo = max(self._vo_start[1], t_ns - int(cfg.init_max_window_s * 1e9))
+        ids = sorted(f for f, tt in times.items()
+                     if tt >= lo and f >= self._vo_start[0] and f not in self._guessed)
+        poses = [self.history.resolve(f, window) for f in ids]
+        R_vis = torch.stack([q[0] for q in poses]).numpy()
+        p_vis = torch.stack([q[1] for q in poses]).numpy()
+        t_sel = np.array([times[f] for f in ids], dtype=np.int64)
+        imu = [self.imu.between(a, b) for a, b in zip(ids[:-1], ids[1:], strict=True)]
+        res = align_visual_inertial(t_sel, R_vis, p_vis, self.T_bc_np, imu, self.params,
+                                    min_scale=cfg.init_min_scale,
+                                    max_gravity_error=cfg.init_max_gravity_error,
+                                    max_residual=cfg.init_max_residual,
+                                    max_scale_rel_std=cfg.init_max_scale_std)
+        elapsed = (t_ns - self._first_t_ns) * 1e-9
+        entry = {"kind": "dynamic", "frame": frame_id, "t_s": elapsed, "ok": bool(res.ok),
+                 "reason": res.reason, "frames": len(ids), "scale": float(res.scale),
+                 "residual": float(res.residual)}
+        self.init_attempts.append(entry)
+        if not res.ok:
+            log.info("alignment refused at frame %d: %s", frame_id, res.reason)
+            return
+        self._apply_alignment(ids, R_vis, p_vis, res)
+        self._finish_init("dynamic", frame_id, t_ns, {
+            "scale": float(res.scale), "bias_gyro": [float(x) for x in res.bias_gyro],
+            "frames": len(ids)})
+
+    def _apply_alignment(self, ids: list[int], R_vis: np.ndarray, p_vis: np.ndarray,
+                         res) -> None:  # noqa: ANN001
+        """Map the bootstrap's frames (window and history) into the gravity-aligned metric
+        world: camera centres by s R_wv c + o, rotations by R_wv; inverse depths / s."""
+        t_bc = self.T_bc_np[:3, 3]
+        s, R_wv = float(res.scale), np.asarray(res.R_wv)
+        c0 = p_vis[0] + R_vis[0] @ t_bc
+        o = (res.p_wb[0] + R_wv @ R_vis[0] @ t_bc) - s * R_wv @ c0
+
+        def to_world(R: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            Rn, pn = R.numpy(), p.numpy()
+            Rw = R_wv @ Rn
+            pw = s * R_wv @ (pn + Rn @ t_bc) + o - Rw @ t_bc
+            return torch.as_tensor(Rw), torch.as_tensor(pw)
+
+        g = self.graph
+        window = {fid: (g.R[k], g.t[k]) for k, fid in enumerate(g.frame_ids)}
+        hist = PoseHistory()
+        for fid, tt in self.history.t_ns.items():
+            R, p = to_world(*self.history.resolve(fid, window))
+            if fid in self.history.relative:
+                ref = self.history.relative[fid][0]
+                Rr, pr = to_world(*self.history.resolve(ref, window))
+                hist.set_relative(fid, tt, ref, Rr, pr, R, p)
+            else:
+                hist.set_absolute(fid, tt, R, p)
+        self.history = hist
+        Rs, ps = zip(*(to_world(g.R[k], g.t[k]) for k in range(len(g))), strict=True)
+        g.R, g.t = torch.stack(Rs), torch.stack(ps)
+        g.inv_depth = g.inv_depth / s
+        vel = {fid: res.v_w[i] for i, fid in enumerate(ids)}
+        ba = np.asarray(res.bias_acc, dtype=np.float64)
+        bg = np.asarray(res.bias_gyro, dtype=np.float64)
+        self.states = {}
+        for k, fid in enumerate(g.frame_ids):
+            v = vel.get(fid)
+            if v is None:  # not among the aligned frames: finite difference of the poses
+                j = min(k + 1, len(g) - 1)
+                i = j - 1
+                dt = (g.t_ns[j] - g.t_ns[i]) * 1e-9
+                v = ((g.t[j] - g.t[i]) / dt).numpy()
+            self.states[fid] = KeyframeState(np.asarray(v, dtype=np.float64), ba.copy(),
+                                             bg.copy(), ba.copy(), bg.copy())
+
+    def _finish_init(self, kind: str, frame_id: int, t_ns: int, extra: dict) -> None:
+        """Switch to VIBA: one full solve of the window (first-keyframe priors as gauge)."""
+        self.vio_ready = True
+        self.prior = None
+        self.init = {"kind": kind, "frame": int(frame_id),
+                     "t_s": (t_ns - self._first_t_ns) * 1e-9, **extra}
+        log.info("initialised (%s) at frame %d", kind, frame_id)
+        if len(self.graph) >= 2:
+            self._vio_round(self.vcfg.init_ba_iters)
+
+    def _reinitialise(self, frame_id: int, reason: str) -> None:
+        """Restart the window from its newest (IMU-propagated) state: older keyframes leave
+        with their current poses, the prior is dropped, and a fresh gauge starts there."""
+        g = self.graph
+        while len(g) > 1:
+            self._log_keyframe(0)
+            super()._retire_oldest()
+        self._forget_states()
+        self.prior = None
+        self.reinitialisations.append({"frame": int(frame_id), "reason": reason})
+        log.warning("re-initialised the window at frame %d (%s)", frame_id, reason)

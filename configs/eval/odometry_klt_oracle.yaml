@@ -1,0 +1,27 @@
+# Reproduces the README's odometry table, KLT and oracle columns (9 sequences, seed 0).
+# Keys are scripts/eval_odometry.py's options (underscores); tracking: avio.vio.visual_odometry.VoConfig.
+# (--config for eval_odometry.py is being wired by the VIO work; until then use the command in docs/.)
+data:
+  - ../shared/data/euroc/MH_01_easy_frames_100-699
+  - data/synth_eval/euroc_like_corridor_s901
+  - data/synth_eval/euroc_like_room_s900
+  - data/synth_eval/tumvi_like_corridor_s903
+  - data/synth_eval/tumvi_like_room_s902
+  - data/synth_eval_752/euroc_like_corridor_s901
+  - data/synth_eval_752/euroc_like_room_s900
+  - data/synth_eval_752/tumvi_like_corridor_s903
+  - data/synth_eval_752/tumvi_like_room_s902
+frontend: [klt, oracle]
+seeds: [0]
+json: outputs/eval_odometry_klt.json
+weights: null            # null: the shipped weights
+iterations: 1
+input_size: null         # null: the weights' own (376x240)
+start: 0
+max_frames: null
+out: outputs/eval_odometry
+threads: 2
+tracking:                # VoConfig fields; the rest keep their defaults
+  patches_per_frame: 48
+  updates: 1
+  confidence_power: null # null: the front end's own (learned 3, KLT and oracle 1)

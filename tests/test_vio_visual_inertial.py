@@ -1,0 +1,137 @@
+"""The visual-inertial loop end to end on a rendered sequence: both initialisations, metric
+trajectories, standing still, the two backends in the loop, and the IMU buffer."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import EUROC_V101_STATIC, require
+
+from avio.data import open_sequence
+from avio.data.synthetic import generate_sequence
+from avio.data.types import ImuSamples
+from avio.errors import ConfigError, DataError
+from avio.eval.odometry import evaluate_run
+from avio.frontend.oracle import OracleFrontend
+from avio.vio.imu_buffer import ImuBuffer
+from avio.vio.run import make_frontend, run_visual_inertial
+from avio.vio.visual_inertial import VioConfig
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """6 s of the EuRoC-like room at 376x240: at rest for ~1.8 s, then moving."""
+    out = tmp_path_factory.mktemp("vio") / "room"
+    generate_sequence(out, "euroc_like", 6.0, seed=21, progress=False, width=376, height=240)
+    return out
+
+
+def _run(room: Path, start: int = 0, stop: int | None = None, **cfg: object) -> tuple[dict, dict]:
+    with open_sequence(room, start=start, stop=stop) as seq:
+        result = run_visual_inertial(seq, OracleFrontend(seq), VioConfig(**cfg), progress=False)
+        return result, evaluate_run(result, seq)
+
+
+@pytest.mark.slow
+def test_static_start_initialises_statically_and_is_metric(room: Path) -> None:
+    result, ev = _run(room)
+    assert result["init"]["kind"] == "static"
+    assert result["init"]["t_s"] == pytest.approx(1.0, abs=0.06)
+    n = result["frames"]
+    assert len(result["t_ns"]) == n and np.isfinite(result["p_wb"]).all()
+    assert result["reinitialisations"] == []
+    assert result["zero_velocity_frames"] > 5  # the rest before the motion starts
+    # metric without any scale alignment; measured: see the closing note
+    assert ev["ate_se3"]["rmse"] < 0.03, ev["ate_se3"]
+    assert abs(ev["ate_sim3"]["scale"] - 1) < 0.05
+
+
+@pytest.mark.slow
+def test_moving_start_initialises_dynamically(room: Path) -> None:
+    result, ev = _run(room, start=40)  # the camera moves from frame ~40 on
+    assert result["init"]["kind"] == "dynamic"
+    assert result["init_attempts"][0]["kind"] == "dynamic" or not result["init_attempts"][0]["ok"]
+    # every frame before the initialisation has a pose too (the bootstrap's, made metric)
+    assert len(result["t_ns"]) == result["frames"]
+    assert result["reinitialisations"] == []
+    assert ev["ate_se3"]["rmse"] < 0.05, ev["ate_se3"]
+    assert abs(ev["ate_sim3"]["scale"] - 1) < 0.1
+
+
+@pytest.mark.slow
+def test_standing_still_does_not_drift(room: Path) -> None:
+    result, _ = _run(room, stop=34)  # at rest the whole time
+    p = result["p_wb"]
+    assert result["init"]["kind"] == "static"
+    assert float(np.linalg.norm(p - p[0], axis=1).max()) < 0.01
+
+
+@pytest.mark.slow
+def test_gtsam_and_torch_backends_agree_in_the_loop(room: Path) -> None:
+    runs = [_run(room, start=40, stop=95, backend=b)[0] for b in ("gtsam", "torch")]
+    g, t = runs
+    assert g["init"] == t["init"]
+    assert np.array_equal(g["t_ns"], t["t_ns"])
+    # the same window, factors and GN steps: equal up to float64 rounding carried over frames
+    assert np.abs(g["p_wb"] - t["p_wb"]).max() < 1e-6
+    assert np.abs(g["R_wb"] - t["R_wb"]).max() < 1e-6
+
+
+@pytest.mark.slow
+def test_random_walk_bias_mode_tracks(room: Path) -> None:
+    result, ev = _run(room, start=40, imu_bias="random-walk")
+    assert result["init"]["kind"] == "dynamic"
+    assert ev["ate_se3"]["rmse"] < 0.05
+
+
+def test_config_is_validated() -> None:
+    with pytest.raises(ConfigError, match="backend"):
+        VioConfig(backend="ceres")
+    with pytest.raises(ConfigError, match="imu_bias"):
+        VioConfig(imu_bias="constant")
+    with pytest.raises(ConfigError, match="max_keyframe_gap"):
+        base = VioConfig()
+        VioConfig(tracking=dataclasses.replace(base.tracking, max_keyframe_gap=None))
+
+
+def _samples(t0: float, t1: float, rate: float = 200.0) -> ImuSamples:
+    t = np.arange(int(round(t0 * 1e9)), int(round(t1 * 1e9)) + 1, int(1e9 / rate))
+    n = len(t)
+    return ImuSamples(t.astype(np.int64), np.tile([0.0, 0.0, 0.1], (n, 1)),
+                      np.arange(3 * n, dtype=float).reshape(n, 3))
+
+
+def test_imu_buffer_merges_raw_intervals_once() -> None:
+    buf = ImuBuffer()
+    buf.add(0, _samples(0.0, 0.0))
+    buf.add(1, _samples(0.0, 0.05))
+    buf.add(2, _samples(0.05, 0.10))
+    buf.add(3, _samples(0.10, 0.15))
+    merged = buf.between(0, 3)
+    assert merged.t_ns[0] == 0 and merged.t_ns[-1] == int(0.15e9)
+    assert np.all(np.diff(merged.t_ns) > 0)  # the shared boundary samples appear once
+    assert len(merged) == 31
+    assert np.array_equal(buf.between(1, 3).t_ns, merged.t_ns[10:])
+    buf.prune_before(2)
+    with pytest.raises(DataError):
+        buf.between(0, 3)
+    with pytest.raises(DataError):
+        buf.add(2, _samples(0.10, 0.15))
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_real_static_excerpt_initialises_statically_and_stays_put() -> None:
+    """V1_01 standing still (real images, real ADIS16448): static initialisation, zero-velocity
+    priors, and the position moves less than 2 cm over the 4.7 s (measured 1.2 cm)."""
+    with open_sequence(require(EUROC_V101_STATIC)) as seq:
+        result = run_visual_inertial(seq, make_frontend("learned"), VioConfig(), progress=False)
+    assert result["init"]["kind"] == "static"
+    assert result["reinitialisations"] == []
+    assert result["zero_velocity_frames"] > 30
+    p = result["p_wb"]
+    assert len(p) == result["frames"] == 95
+    assert float(np.linalg.norm(p - p[0], axis=1).max()) < 0.02
