@@ -1,7 +1,7 @@
 """Reprojection residuals with analytic Jacobians in torch, and their Gauss-Newton normal equations.
 
-Same definition as ``avio.geometry.projection.reproject`` (docs/conventions.md, residual r_v) and the same
-numbers as the C++ kernel ``avio._cpp.reprojection_batch`` used by the GTSAM factors:
+Same definition as ``avio.geometry.projection.reproject`` (docs/conventions.md, residual r_v)
+and the same numbers as the C++ kernel ``avio._cpp.reprojection_batch`` used by the GTSAM factors:
 r = p_hat - pi(K, T_c_dst^-1 T_c_src X(uv, d)), T_wc = T_wb T_bc, Jacobians of the predicted pixel
 w.r.t. the right perturbations [rot, trans] of the source and target body poses (GTSAM Pose3
 convention) and w.r.t. the inverse depth. An edge is masked (weight 0, as DPVO does) when the

@@ -10,17 +10,8 @@ same ``main``, so ``python scripts/<name>.py ...`` and ``avio-<name> ...`` behav
 - ``avio-synth``: ``scripts/make_synthetic.py``, :mod:`avio.commands.make_synthetic`
 - ``avio-compare``: ``scripts/compare_solvers.py``, :mod:`avio.commands.compare_solvers`
 - ``avio-bench``: ``scripts/benchmark.py``, :mod:`avio.commands.benchmark`
-- ``avio-run`` and ``avio-eval``: ``scripts/run_sequence.py`` and ``scripts/eval_odometry.py``,
-  still in the scripts (to move, see below)
-
-Plan for the last two (owned by the VIO work): move the script's body here as
-``avio/commands/run_sequence.py`` / ``eval_odometry.py`` with ``main(argv)`` and ``cli()``,
-leave ``scripts/run_sequence.py`` as the three-line wrapper the others are, add ``--config
-FILE`` with :func:`avio.config_io.load_config` (``configs/run_default.yaml``,
-``configs/eval/odometry_*.yaml``: keys are the options' names with underscores, tracking options
-under ``tracking:`` as :class:`avio.vio.visual_odometry.VoConfig` fields), and add the two
-entry points to ``[project.scripts]``. The README's Quick start keeps ``python
-scripts/run_sequence.py``.
+- ``avio-run``: ``scripts/run_sequence.py``, :mod:`avio.commands.run_sequence`
+- ``avio-eval``: ``scripts/eval_odometry.py``, :mod:`avio.commands.eval_odometry`
 
 Conventions shared by all commands are in :mod:`avio.cli` and docs/conventions.md.
 """

@@ -1,0 +1,161 @@
+"""Visual-odometry benchmark table: ATE (Sim(3)) and speed per sequence and front end.
+
+python scripts/eval_odometry.py --data ../shared/data/euroc/MH_01_easy_frames_100-699 \
+    data/synth_eval/* --frontend learned klt --json outputs/eval_odometry.json
+
+Each (sequence, front end, seed) run also leaves its TUM trajectory in --out. Every run with
+ground truth also checks the front end's matches against the true poses (epipolar distance of
+each match's target, pixels; see avio/eval/epipolar.py): the one accuracy measure of the
+matches themselves that real sequences without depth allow. ``oracle`` (exact
+matches from ground-truth depth, synthetic sequences only) gives the tracking loop's ceiling.
+``--seeds 0 1 2 3 4`` repeats every run with other random patch choices and adds the median,
+min and max ATE per (sequence, front end), as DPVO reports the median of five runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from avio.cli import add_learned_frontend_args, add_tracking_args, tracking_config
+from avio.vio.visual_odometry import VoConfig
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", nargs="+", required=True, help="ASL sequence folders")
+    p.add_argument("--frontend", nargs="+", default=["learned", "klt"],
+                   choices=["learned", "klt", "oracle"])
+    add_learned_frontend_args(p, "learned: network calls per round")
+    p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
+    p.add_argument("--max-frames", type=int, default=None)
+    add_tracking_args(p)
+    p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
+    p.add_argument("--json", default=None, help="write the table here too")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--mode", choices=("vo", "vio"), default="vo",
+                   help="vo: visual only (Sim(3)); vio: visual-inertial (also SE(3))")
+    p.add_argument("--backend", choices=("gtsam", "torch"), default="gtsam", help="vio only")
+    p.add_argument("--imu-bias", choices=("learned", "random-walk"), default="learned",
+                   help="vio only")
+    p.add_argument("--seeds", type=int, nargs="+", default=[VoConfig.seed],
+                   help="random seeds of the patch choice; one run each (default %(default)s)")
+    a = p.parse_args(argv)
+
+    import torch
+
+    from avio.data import open_sequence
+    from avio.eval.odometry import evaluate_run, save_trajectory
+    from avio.io_utils import atomic_write_text
+    from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
+    from avio.vio.visual_inertial import VioConfig
+
+    torch.set_num_threads(a.threads)
+    rows = []
+    labels = sequence_labels(a.data)
+    runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
+    base = tracking_config(a)
+    for data, name, seed in runs:
+        config = dataclasses.replace(base, seed=seed)
+        with open_sequence(data, start=a.start) as seq:
+            if name == "oracle" and not seq.has_depth:
+                continue
+            learned = name == "learned"
+            fe = make_frontend(name, a.weights if learned else None,
+                               a.iterations if learned else 1, seq=seq,
+                               input_size=a.input_size if learned else None)
+            if a.mode == "vio":
+                vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
+                                 backend=a.backend, imu_bias=a.imu_bias)
+                res = run_visual_inertial(seq, fe, vcfg, a.max_frames, record_edges=True)
+            else:
+                res = run_visual_odometry(seq, fe, config, a.max_frames, record_edges=True)
+            ev = evaluate_run(res, seq) or {}
+        stem = labels[data].replace("/", "_") + f"_{name}"
+        stem += f"_seed{seed}" if len(a.seeds) > 1 else ""
+        traj = save_trajectory(res, Path(a.out) / f"{stem}.txt")
+        row = {"sequence": labels[data], "frontend": name, "seed": seed, "mode": a.mode,
+               "frames": res["frames"],
+               "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
+               "network_input_size": getattr(fe, "input_size", None)}
+        if ev:
+            row.update(ate_sim3_m=ev["ate_sim3"]["rmse"], scale=ev["ate_sim3"]["scale"],
+                       ate_se3_m=ev["ate_se3"]["rmse"], path_m=ev["groundtruth_path_m"])
+            if "rpe_1m_sim3" in ev:
+                row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
+            row["epipolar"] = ev["epipolar"]
+        if a.mode == "vio":
+            row.update(init=res["init"], reinitialisations=len(res["reinitialisations"]))
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr)
+    summary = summarize_seeds(rows)
+    out = {"config": dataclasses.asdict(base), "seeds": a.seeds, "rows": rows,
+           "summary": summary}
+    text = json.dumps(out, indent=2)
+    print(text)
+    print("\n| sequence | front end | seed | ATE Sim(3) m | ATE SE(3) m | RPE 1 m | "
+          "epipolar median px | within 1 px | frames/s |", file=sys.stderr)
+    print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
+    nan = float("nan")
+    for r in rows:
+        epi = r.get("epipolar", {})
+        print(f"| {r['sequence']} | {r['frontend']} | {r['seed']} | "
+              f"{r.get('ate_sim3_m', nan):.4f} | {r.get('ate_se3_m', nan):.4f} | "
+              f"{r.get('rpe_1m_sim3_m', nan):.4f} | "
+              f"{epi.get('median_px', nan):.3f} | {epi.get('within_1px', nan):.3f} | "
+              f"{r['fps']:.2f} |", file=sys.stderr)
+    if len(a.seeds) > 1:
+        print(f"\n| sequence | front end | median ATE Sim(3) of {len(a.seeds)} m | min | max | "
+              "median ATE SE(3) m | min | max | median epipolar px |", file=sys.stderr)
+        print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
+        for r in summary:
+            epi = r["epipolar_median_px"]
+            print(f"| {r['sequence']} | {r['frontend']} | {r['ate_sim3_median_m']:.4f} | "
+                  f"{r['ate_sim3_min_m']:.4f} | {r['ate_sim3_max_m']:.4f} | "
+                  f"{r['ate_se3_median_m']:.4f} | {r['ate_se3_min_m']:.4f} | "
+                  f"{r['ate_se3_max_m']:.4f} | {nan if epi is None else epi:.3f} |",
+                  file=sys.stderr)
+    if a.json:
+        atomic_write_text(a.json, text + "\n")
+    return 0
+
+
+def sequence_labels(folders: list[str]) -> dict[str, str]:
+    """Each folder's name, or ``parent/name`` where two folders share a name (one size of a
+    sequence rendered twice), so that rows and trajectory files never mix them up."""
+    names = [Path(f).resolve().name for f in folders]
+    return {f: n if names.count(n) == 1 else f"{Path(f).resolve().parent.name}/{n}"
+            for f, n in zip(folders, names, strict=True)}
+
+
+def summarize_seeds(rows: list[dict]) -> list[dict]:
+    """Median, min and max ATE over the seeds of each (sequence, front end) with ground truth,
+    and the median over the runs of their median epipolar error."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        if "ate_sim3_m" in r:
+            groups.setdefault((r["sequence"], r["frontend"]), []).append(r)
+    out = []
+    for (seq, fe), runs in groups.items():
+        v = [r["ate_sim3_m"] for r in runs]
+        epi = [r["epipolar"]["median_px"] for r in runs if "median_px" in r.get("epipolar", {})]
+        out.append({"sequence": seq, "frontend": fe, "runs": len(v),
+                    "ate_sim3_median_m": statistics.median(v), "ate_sim3_min_m": min(v),
+                    "ate_sim3_max_m": max(v),
+                    "ate_se3_median_m": statistics.median(r["ate_se3_m"] for r in runs),
+                    "ate_se3_min_m": min(r["ate_se3_m"] for r in runs),
+                    "ate_se3_max_m": max(r["ate_se3_m"] for r in runs),
+                    "epipolar_median_px": statistics.median(epi) if epi else None})
+    return out
+
+
+def cli() -> None:
+    """Console entry point ``avio-eval``."""
+    from avio.cli import run_main
+
+    sys.exit(run_main(main))

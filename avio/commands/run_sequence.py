@@ -1,0 +1,170 @@
+"""Main job: track a sequence with monocular visual-inertial odometry and write its trajectory.
+
+With no arguments it renders (or reuses) the built-in synthetic sequence and tracks it with the
+shipped front-end weights, the bias GRU and the GTSAM sliding window. Outputs in --out:
+trajectory.txt (TUM, every frame, body = IMU frame, metric, world z up), keyframes.csv
+(keyframe poses, velocities, biases), summary.json, trajectory.png (with ground truth) and the
+config used (config.yaml). ``--mode vo`` runs the visual-only odometry (scale-free: judge it by
+the Sim(3) ATE).
+
+  python scripts/run_sequence.py
+  python scripts/run_sequence.py --data ../shared/data/euroc/MH_01_easy_frames_100-699
+  python scripts/run_sequence.py --config configs/run_default.yaml --backend torch
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import resource
+import sys
+from pathlib import Path
+
+from avio.cli import add_learned_frontend_args
+from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
+
+MODES = ("vio", "vo")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", help="ASL folder or ROS bag (default: the built-in synthetic one)")
+    ap.add_argument("--calib", help="sensor.yaml / camchain (needed for a ROS bag)")
+    ap.add_argument("--preset", default=DEFAULT_PRESET, help="preset of the default sequence")
+    ap.add_argument("--seconds", type=float, default=DEFAULT_SECONDS)
+    ap.add_argument("--seed", type=int, default=None,
+                    help=f"seed of the default sequence (default {DEFAULT_SEED}) and of the "
+                         "patch choice (default: the config's)")
+    ap.add_argument("--config", help="YAML file of tracking options (a VioConfig; see configs/)")
+    ap.add_argument("--mode", choices=MODES, default="vio")
+    ap.add_argument("--backend", choices=("gtsam", "torch"), default=None,
+                    help="VIO window solver (default: the config's, gtsam)")
+    ap.add_argument("--imu-bias", choices=("learned", "random-walk"), default=None,
+                    help="learned: bias GRU + learned-bias prior; random-walk: "
+                         "CombinedImuFactor (default: the config's, learned)")
+    ap.add_argument("--bias-weights", default=None, help="bias GRU weights (.safetensors)")
+    ap.add_argument("--frontend", choices=("learned", "klt"), default="learned")
+    add_learned_frontend_args(ap, "learned: network calls per round (each re-reads the "
+                                  "correlation at the previous call's targets)")
+    ap.add_argument("--start", type=int, default=0, help="first frame")
+    ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
+    ap.add_argument("--patches", type=int, default=None, help="patches per frame")
+    ap.add_argument("--updates", type=int, default=None, help="front end + solver rounds")
+    ap.add_argument("--confidence-power", type=float, default=None,
+                    help="solver weight = confidence ** this (default: the front end's own)")
+    ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
+    ap.add_argument("--json", help="also write the summary here")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+def build_config(args: argparse.Namespace):  # noqa: ANN201 - VioConfig (lazy import)
+    """The VioConfig of --config, with the command line's explicit options on top."""
+    from avio.config_io import load_config
+    from avio.vio.visual_inertial import VioConfig
+
+    cfg = load_config(args.config, VioConfig) if args.config else VioConfig()
+    track = {k: v for k, v in (("patches_per_frame", args.patches), ("updates", args.updates),
+                               ("confidence_power", args.confidence_power),
+                               ("seed", args.seed)) if v is not None}
+    top = {k: v for k, v in (("backend", args.backend), ("imu_bias", args.imu_bias))
+           if v is not None}
+    return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, **track), **top)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import torch
+
+    from avio.config_io import config_to_dict, write_config_yaml
+    from avio.data import open_sequence
+    from avio.data.default_sequence import ensure_default_sequence
+    from avio.eval.odometry import evaluate_run, save_trajectory, write_keyframes
+    from avio.eval.trajectory import Trajectory
+    from avio.io_utils import atomic_write_text
+    from avio.learning.bias_net import BiasNet
+    from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
+
+    torch.set_num_threads(args.threads)
+    config = build_config(args)
+    frontend = make_frontend(args.frontend, args.weights, args.iterations,
+                             input_size=args.input_size)
+    bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
+    if args.data is None:
+        seed = DEFAULT_SEED if args.seed is None else args.seed
+        path, gen = ensure_default_sequence(args.preset, args.seconds, seed)
+        print(f"default sequence: {path}" + (" (rendered now)" if gen else " (reused)"),
+              file=sys.stderr)
+    else:
+        path = Path(args.data)
+    out = Path(args.out) if args.out else Path("outputs") / f"{Path(path).name}_{args.frontend}"
+    write_config_yaml(config, out / "config.yaml",
+                      "Tracking options of this run; rerun it with --config <this file>")
+    vio = args.mode == "vio"
+    metrics = None
+    with open_sequence(path, calib=args.calib, start=args.start) as seq:
+        if vio:
+            result = run_visual_inertial(seq, frontend, config, args.max_frames,
+                                         progress=not args.no_progress, bias_net=bias_net)
+        else:
+            result = run_visual_odometry(seq, frontend, config.tracking, args.max_frames,
+                                         progress=not args.no_progress)
+        traj_path = save_trajectory(result, out / "trajectory.txt")
+        fps = result["frames"] / result["wall_s"]
+        summary = {
+            "mode": args.mode, "backend": config.backend if vio else "torch-visual",
+            "frontend": args.frontend, "imu_bias": config.imu_bias if vio else None,
+            "init": result.get("init"),
+            "reinitialisations": len(result.get("reinitialisations", [])),
+            "ate_rmse_se3_m": None, "ate_rmse_sim3_m": None, "scale_error": None,
+            "fps": fps, "wall_s": result["wall_s"],
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "sequence": seq.summary(), "config": config_to_dict(config),
+            "network_input_size": getattr(frontend, "input_size", None),
+            "tracking": {"frames": result["frames"], "timing": result["timing"],
+                         "trajectory": str(traj_path)},
+        }
+        if vio:
+            summary["init_attempts"] = result["init_attempts"]
+            summary["reinitialisation_log"] = result["reinitialisations"]
+            summary["zero_velocity_frames"] = result["zero_velocity_frames"]
+            write_keyframes(out / "keyframes.csv", result["keyframes"])
+        metrics = evaluate_run(result, seq)
+        if metrics is not None:
+            summary["metrics"] = metrics
+            summary["ate_rmse_se3_m"] = metrics["ate_se3"]["rmse"]
+            summary["ate_rmse_sim3_m"] = metrics["ate_sim3"]["rmse"]
+            summary["scale_error"] = abs(float(metrics["ate_sim3"]["scale"]) - 1.0)
+            if not args.no_plot:
+                from avio.eval.plot import plot_trajectory
+
+                est = Trajectory(result["t_ns"], result["p_wb"], result["R_wb"])
+                align = "se3" if vio else "sim3"
+                png = plot_trajectory(out / "trajectory.png", est,
+                                      Trajectory.from_groundtruth(seq.groundtruth), align,
+                                      f"{Path(path).name}, {args.mode.upper()}, "
+                                      f"{args.frontend} front end")
+                summary["plot"] = str(png)
+    text = json.dumps(summary, indent=2, default=str)
+    atomic_write_text(out / "summary.json", text + "\n")
+    if args.json:
+        atomic_write_text(args.json, text + "\n")
+    print(text)
+    if metrics is not None:
+        print(f"ATE (SE(3)) {summary['ate_rmse_se3_m']:.4f} m, Sim(3) "
+              f"{summary['ate_rmse_sim3_m']:.4f} m, scale error "
+              f"{100 * summary['scale_error']:.1f} %, {fps:.1f} frames/s", file=sys.stderr)
+    else:
+        print(f"{result['frames']} frames, {fps:.1f} frames/s (no ground truth)", file=sys.stderr)
+    return 0
+
+
+def cli() -> None:
+    """Console entry point ``avio-run``."""
+    from avio.cli import run_main
+
+    sys.exit(run_main(main))
