@@ -11,11 +11,13 @@ YAML run config (``configs/``) whose values the options given on the command lin
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from avio.errors import AvioError
+from avio.io_utils import atomic_write_text
 
 _UNSET = object()
 
@@ -30,6 +32,16 @@ def run_main(main: Callable[[], int]) -> int:
     except AvioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def emit_json(data: object, path: str | None, indent: int = 2) -> str:
+    """Print ``data`` as JSON on stdout and, with ``path`` (``--json PATH``), also write it
+    there atomically: the one ``--json`` convention of the commands. Returns the text."""
+    text = json.dumps(data, indent=indent)
+    print(text)
+    if path:
+        atomic_write_text(path, text + "\n")
+    return text
 
 
 def add_config_args(parser: argparse.ArgumentParser) -> None:

@@ -7,7 +7,6 @@ avio-eval-frontend --data data/synth_eval --frontend learned klt --json outputs/
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Literal
 from avio.cli import (
     add_config_args,
     add_learned_frontend_args,
+    emit_json,
     parse_given,
     print_config,
     run_main,
@@ -111,7 +111,6 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from avio.eval.frontend import evaluate, protocol_dict
-    from avio.io_utils import atomic_write_text
     from avio.learning.checkpoint import default_weights_path, read_metadata
     from avio.learning.flow_data import find_sequences
     from avio.vio.run import make_frontend
@@ -131,10 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         out["results"]["learned"] = evaluate(fe, sequences, cfg.protocol)
     if "klt" in cfg.frontend:
         out["results"]["klt"] = evaluate(make_frontend("klt"), sequences, cfg.protocol)
-    text = json.dumps(out, indent=2)
-    print(text)
-    if cfg.json:
-        atomic_write_text(cfg.json, text + "\n")
+    emit_json(out, cfg.json)
     return 0
 
 

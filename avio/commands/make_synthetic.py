@@ -8,16 +8,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from dataclasses import dataclass
 
-from avio.cli import add_config_args, parse_given, print_config, run_main
+from avio.cli import add_config_args, emit_json, parse_given, print_config, run_main
 from avio.config_io import load_config
 from avio.data.synthetic import PRESETS, Knobs, generate_sequence
 from avio.data.synthetic.scene import SCENES
 from avio.errors import ConfigError
-from avio.io_utils import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -93,10 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.out, cfg.preset, cfg.seconds, cfg.seed, workers=cfg.workers,
         overwrite=a.overwrite, progress=not a.no_progress, **dataclasses.asdict(cfg.knobs),
     )
-    text = json.dumps(summary, indent=2)
-    print(text)
-    if a.json:
-        atomic_write_text(a.json, text + "\n")
+    emit_json(summary, a.json)
     return 0
 
 

@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 
-from avio.cli import add_config_args, parse_given, print_config, run_main
+from avio.cli import add_config_args, emit_json, parse_given, print_config, run_main
 from avio.config_io import load_config
-from avio.io_utils import atomic_write_text
 from avio.learning.edge_problem import Perturbation, TrainSettings
 from avio.learning.pretrain import PretrainConfig, run_pretraining
 
@@ -107,10 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.print_config:
         return print_config(cfg)
     metrics = run_pretraining(cfg)
-    text = json.dumps(metrics, indent=1)
-    print(text)
-    if a.json:
-        atomic_write_text(a.json, text + "\n")
+    emit_json(metrics, a.json, indent=1)
     return 0
 
 

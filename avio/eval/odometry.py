@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from avio.data.sequence import Sequence
 from avio.errors import EvaluationError
 from avio.eval.epipolar import epipolar_summary
 from avio.eval.metrics import ate, rpe
 from avio.eval.trajectory import Trajectory, write_tum
+from avio.geometry.so3_np import matrix_to_quat_wxyz
 from avio.io_utils import atomic_write_text
 
 
@@ -48,8 +48,8 @@ def write_keyframes(path: str | Path, keyframes: list[dict]) -> Path:
             "ba_x", "ba_y", "ba_z", "bg_x", "bg_y", "bg_z", "still"]
     lines = [",".join(cols)]
     for k in sorted(keyframes, key=lambda k: k["t_ns"]):
-        q = Rotation.from_matrix(np.asarray(k["R"])).as_quat()  # x y z w
-        vals = [*k["p"], *q, *k["v"], *k["ba"], *k["bg"]]
+        w, x, y, z = matrix_to_quat_wxyz(np.asarray(k["R"])[None])[0]
+        vals = [*k["p"], x, y, z, w, *k["v"], *k["ba"], *k["bg"]]
         lines.append(f"{k['t_ns'] * 1e-9:.9f},{k['frame']}," + ",".join(f"{v:.9g}" for v in vals)
                      + f",{int(k['still'])}")
     path = Path(path)

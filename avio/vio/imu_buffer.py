@@ -9,10 +9,13 @@ preintegrations).
 
 from __future__ import annotations
 
+from functools import reduce
+
 import numpy as np
 
 from avio.data.types import ImuSamples
 from avio.errors import DataError
+from avio.imu.preintegration import intervals_from_samples, merge_samples
 
 
 class ImuBuffer:
@@ -39,23 +42,14 @@ class ImuBuffer:
         start = self._by_frame.get(int(a))
         if not ids or start is None or int(self._by_frame[ids[0]].t_ns[0]) != int(start.t_ns[-1]):
             raise DataError("<imu>", f"no IMU recorded between frames {a} and {b}")
-        parts = [self._by_frame[f] for f in ids]
-        t = [parts[0].t_ns] + [p.t_ns[1:] for p in parts[1:]]
-        g = [parts[0].gyro] + [p.gyro[1:] for p in parts[1:]]
-        acc = [parts[0].acc] + [p.acc[1:] for p in parts[1:]]
-        out = ImuSamples(np.concatenate(t), np.concatenate(g), np.concatenate(acc))
+        out = reduce(merge_samples, (self._by_frame[f] for f in ids))
         self._cache[key] = out
         return out
 
     def since(self, a: int, b: int) -> ImuSamples:
         """Samples from frame ``a``'s own interval start through frame ``b`` (a <= b)."""
         first = self._by_frame[int(a)]
-        if a == b:
-            return first
-        rest = self.between(a, b)
-        return ImuSamples(np.concatenate([first.t_ns, rest.t_ns[1:]]),
-                          np.concatenate([first.gyro, rest.gyro[1:]]),
-                          np.concatenate([first.acc, rest.acc[1:]]))
+        return first if a == b else merge_samples(first, self.between(a, b))
 
     def recent(self, frame_id: int, seconds: float) -> ImuSamples:
         """The samples of the last ``seconds`` up to ``frame_id`` (whole frame intervals)."""
@@ -86,17 +80,5 @@ class ImuBuffer:
 
 def padded_intervals(intervals: list[ImuSamples]) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                            np.ndarray]:
-    """(acc, gyro (B,N,3), dt (B,N) s, mask (B,N)) of B intervals, as the Window stores them:
-    step k holds sample k over t_{k+1} - t_k; the last sample only closes the interval."""
-    B = len(intervals)
-    n = [max(len(s) - 1, 0) for s in intervals]
-    N = max(max(n, default=1), 1)
-    acc = np.zeros((B, N, 3))
-    gyro = np.zeros((B, N, 3))
-    dt = np.ones((B, N))
-    mask = np.zeros((B, N), dtype=bool)
-    for i, (s, m) in enumerate(zip(intervals, n, strict=True)):
-        acc[i, :m], gyro[i, :m] = s.acc[:m], s.gyro[:m]
-        dt[i, :m] = np.diff(s.t_ns).astype(np.float64) * 1e-9
-        mask[i, :m] = True
-    return acc, gyro, dt, mask
+    """``intervals_from_samples`` as the float64 numpy arrays a Window stores."""
+    return tuple(x.numpy() for x in intervals_from_samples(intervals))  # type: ignore[return-value]

@@ -47,6 +47,10 @@ class PatchGraph:
     def n_patches(self) -> int:
         return int(self.patch_frame.shape[0])
 
+    def pose_map(self) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+        """Frame id -> current pose (R_wb, t_wb) of every window frame."""
+        return {fid: (self.R[k], self.t[k]) for k, fid in enumerate(self.frame_ids)}
+
     def local_index(self, frame_id: int) -> int:
         """Position of ``frame_id`` in the window."""
         return self.frame_ids.index(int(frame_id))

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from avio.backend.problem import imu_params
+from avio.backend.window import ImuConfig
 from avio.data.sequence import Sequence
 from avio.errors import ConfigError
 from avio.frontend.edges import Frontend
@@ -47,6 +49,32 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
     raise ConfigError(f"unknown front end {name!r}; choose from {FRONTENDS}")
 
 
+def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progress: bool,
+           with_imu: bool) -> dict:
+    """Feed the first ``max_frames`` frames of ``seq`` to ``tracker`` (with their IMU for
+    VIO); returns the trajectory of every frame, the frame count, wall time and timings."""
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    t_start = time.perf_counter()
+    name = f"{'VIO' if with_imu else 'VO'} {tracker.frontend.name}"
+    bar = tqdm(range(n), desc=name, file=sys.stderr, disable=not progress, unit="frame")
+    for i in bar:
+        frame = seq.frame(i)
+        if with_imu:
+            tracker.track(i, int(frame.t_ns), frame.image, frame.imu)
+            if progress and i % 20 == 0:
+                bar.set_postfix_str("init " + (tracker.init["kind"] if tracker.init
+                                               else "pending"))
+        else:
+            tracker.track(i, int(frame.t_ns), frame.image)
+    wall = time.perf_counter() - t_start
+    t_ns, p, R = tracker.trajectory()
+    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
+           "keyframes_in_window": len(tracker.graph), "timing": tracker.times.summary()}
+    if tracker.edge_log is not None:
+        out["edges"] = tracker.edge_log.arrays()
+    return out
+
+
 def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | None = None,
                         max_frames: int | None = None, progress: bool = True,
                         record_edges: bool = False) -> dict:
@@ -56,26 +84,14 @@ def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | No
     cam = seq.camera
     vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config,
                         record_edges=record_edges)
-    n = len(seq) if max_frames is None else min(len(seq), max_frames)
-    t_start = time.perf_counter()
-    bar = tqdm(range(n), desc=f"VO {frontend.name}", file=sys.stderr, disable=not progress,
-               unit="frame")
-    for i in bar:
-        frame = seq.frame(i)
-        vo.track(i, int(frame.t_ns), frame.image)
-    wall = time.perf_counter() - t_start
-    t_ns, p, R = vo.trajectory()
-    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
-           "keyframes_in_window": len(vo.graph), "timing": vo.times.summary()}
-    if vo.edge_log is not None:
-        out["edges"] = vo.edge_log.arrays()
-    return out
+    return _track(seq, vo, max_frames, progress, with_imu=False)
 
 
 def imu_params_of(seq: Sequence) -> ImuParams:
-    """The IMU noise of the sequence's ``sensor.yaml`` (EuRoC defaults when it has none)."""
+    """The IMU noise of the sequence's ``sensor.yaml`` (the window's defaults when it has
+    none)."""
     if seq.imu_noise is None:
-        return ImuParams(2.0e-3, 1.7e-4, 3.0e-3, 1.9e-5)
+        return imu_params(ImuConfig())
     return ImuParams.from_noise(seq.imu_noise)
 
 
@@ -88,22 +104,8 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
     vio = VisualInertialOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height),
                                  imu_params_of(seq), config, bias_net=bias_net,
                                  record_edges=record_edges)
-    n = len(seq) if max_frames is None else min(len(seq), max_frames)
-    t_start = time.perf_counter()
-    bar = tqdm(range(n), desc=f"VIO {frontend.name}", file=sys.stderr, disable=not progress,
-               unit="frame")
-    for i in bar:
-        frame = seq.frame(i)
-        vio.track(i, int(frame.t_ns), frame.image, frame.imu)
-        if progress and i % 20 == 0:
-            bar.set_postfix_str("init " + (vio.init["kind"] if vio.init else "pending"))
-    wall = time.perf_counter() - t_start
-    t_ns, p, R = vio.trajectory()
-    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
-           "keyframes_in_window": len(vio.graph), "timing": vio.times.summary(),
-           "init": vio.init, "init_attempts": vio.init_attempts,
-           "reinitialisations": vio.reinitialisations,
-           "zero_velocity_frames": vio.zero_velocity_frames, "keyframes": vio.keyframes()}
-    if vio.edge_log is not None:
-        out["edges"] = vio.edge_log.arrays()
+    out = _track(seq, vio, max_frames, progress, with_imu=True)
+    out.update(init=vio.init, init_attempts=vio.init_attempts,
+               reinitialisations=vio.reinitialisations,
+               zero_velocity_frames=vio.zero_velocity_frames, keyframes=vio.keyframes())
     return out

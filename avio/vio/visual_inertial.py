@@ -42,14 +42,15 @@ from avio.backend.window import ImuConfig, MarginalPrior, Window
 from avio.data.types import ImuSamples
 from avio.errors import AvioError, ConfigError
 from avio.frontend.edges import Frontend
+from avio.geometry.projection import reproject
 from avio.imu.params import ImuParams
 from avio.imu.propagation import propagate
 from avio.learning.bias_net import BiasNet
-from avio.vio.alignment import align_visual_inertial
+from avio.vio.alignment import AlignmentResult, align_visual_inertial
 from avio.vio.imu_buffer import ImuBuffer, padded_intervals
 from avio.vio.patch_graph import Edges
 from avio.vio.pose_history import PoseHistory
-from avio.vio.static_init import is_still, static_initialize
+from avio.vio.static_init import StaticInit, is_still, static_initialize
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
 
 log = logging.getLogger(__name__)
@@ -278,7 +279,7 @@ class VisualInertialOdometry(VisualOdometry):
         if detect_still:
             self._detect_still(edges, pred.target_uv.double())
         t0 = time.perf_counter()
-        window = self._window(edges, pred.target_uv.double(), weight)
+        window = self._window(edges, pred.target_uv.double(), weight, prior=self.prior)
         try:
             out = self._solve(window, iters)
         except AvioError as exc:
@@ -317,10 +318,14 @@ class VisualInertialOdometry(VisualOdometry):
             self.states[newest].v = np.zeros(3)
             self.zero_velocity_frames += 1
 
-    def _window(self, edges: Edges, target_uv: torch.Tensor, weight: torch.Tensor) -> Window:
-        """The backend's Window of the current graph, states, matches and IMU."""
+    def _window(self, edges: Edges | None = None, target_uv: torch.Tensor | None = None,
+                weight: torch.Tensor | None = None, n_frames: int | None = None,
+                prior: MarginalPrior | None = None) -> Window:
+        """The backend's Window of the first ``n_frames`` (default all) graph frames, their
+        states and IMU, with the given matches (without ``edges``: no patches, no edges)."""
         g = self.graph
-        ids = g.frame_ids
+        n = len(g) if n_frames is None else n_frames
+        ids = g.frame_ids[:n]
         st = [self.states[f] for f in ids]
         intervals = [self.imu.between(a, b) for a, b in zip(ids[:-1], ids[1:], strict=True)]
         if intervals:
@@ -328,21 +333,28 @@ class VisualInertialOdometry(VisualOdometry):
         else:
             acc, gyro, dt, mask = (np.zeros((0, 1, 3)), np.zeros((0, 1, 3)), np.ones((0, 1)),
                                    np.zeros((0, 1), dtype=bool))
+        if edges is None:
+            vis = {"inv_depth": np.zeros(0), "patch_uv": np.zeros((0, 2)),
+                   "patch_frame": np.zeros(0, dtype=np.int64),
+                   "edge_patch": np.zeros(0, dtype=np.int64),
+                   "edge_dst": np.zeros(0, dtype=np.int64), "target_uv": np.zeros((0, 2)),
+                   "weight": np.zeros((0, 2))}
+        else:
+            vis = {"inv_depth": g.inv_depth.numpy().copy(),
+                   "patch_uv": g.patch_uv.numpy().copy(),
+                   "patch_frame": g.patch_local_frame().numpy().astype(np.int64),
+                   "edge_patch": edges.patch.numpy().astype(np.int64),
+                   "edge_dst": edges.dst_local.numpy().astype(np.int64),
+                   "target_uv": target_uv.numpy().copy(), "weight": weight.numpy().copy()}
         stack = lambda name: np.stack([getattr(s, name) for s in st])  # noqa: E731
         return Window(
-            t_ns=np.asarray(g.t_ns, dtype=np.int64), R_wb=g.R.numpy().copy(),
-            t_wb=g.t.numpy().copy(), v_w=stack("v"), bias_acc=stack("ba"),
-            bias_gyro=stack("bg"), inv_depth=g.inv_depth.numpy().copy(),
-            patch_uv=g.patch_uv.numpy().copy(),
-            patch_frame=g.patch_local_frame().numpy().astype(np.int64),
-            edge_patch=edges.patch.numpy().astype(np.int64),
-            edge_dst=edges.dst_local.numpy().astype(np.int64),
-            target_uv=target_uv.numpy().copy(), weight=weight.numpy().copy(),
-            intrinsics=self.K.numpy().copy(),
+            t_ns=np.asarray(g.t_ns[:n], dtype=np.int64), R_wb=g.R[:n].numpy().copy(),
+            t_wb=g.t[:n].numpy().copy(), v_w=stack("v"), bias_acc=stack("ba"),
+            bias_gyro=stack("bg"), **vis, intrinsics=self.K.numpy().copy(),
             image_size=np.array(self.size, dtype=np.float64), T_bc=self.T_bc_np.copy(),
             imu_acc=acc, imu_gyro=gyro, imu_dt=dt, imu_mask=mask,
             bias_pred_acc=stack("bpa"), bias_pred_gyro=stack("bpg"), imu=self.imu_cfg,
-            prior=self.prior, zero_velocity=np.array([s.still for s in st], dtype=bool))
+            prior=prior, zero_velocity=np.array([s.still for s in st], dtype=bool))
 
     def _solve(self, window: Window, iters: int) -> Window:
         """``iters`` GN iterations of VIBA on ``window`` with the configured backend."""
@@ -364,8 +376,6 @@ class VisualInertialOdometry(VisualOdometry):
             log.warning("VIBA speed above %.1f m/s at frame %d", self.vcfg.max_speed,
                         self.graph.frame_ids[-1])
             return False
-        from avio.geometry.projection import reproject
-
         src = torch.as_tensor(out.patch_frame)[edges.patch]
         uv, front = reproject(torch.as_tensor(out.R_wb), torch.as_tensor(out.t_wb),
                               self.T_bc, self.K, torch.as_tensor(out.patch_uv)[edges.patch],
@@ -410,23 +420,7 @@ class VisualInertialOdometry(VisualOdometry):
 
     def _marginal_prior(self) -> MarginalPrior | None:
         """Prior on keyframe 1 left by marginalising keyframe 0 from its non-visual factors."""
-        g = self.graph
-        a, b = g.frame_ids[0], g.frame_ids[1]
-        sa, sb = self.states[a], self.states[b]
-        acc, gyro, dt, mask = padded_intervals([self.imu.between(a, b)])
-        two = Window(
-            t_ns=np.array(g.t_ns[:2], dtype=np.int64), R_wb=g.R[:2].numpy().copy(),
-            t_wb=g.t[:2].numpy().copy(), v_w=np.stack([sa.v, sb.v]),
-            bias_acc=np.stack([sa.ba, sb.ba]), bias_gyro=np.stack([sa.bg, sb.bg]),
-            inv_depth=np.zeros(0), patch_uv=np.zeros((0, 2)),
-            patch_frame=np.zeros(0, dtype=np.int64), edge_patch=np.zeros(0, dtype=np.int64),
-            edge_dst=np.zeros(0, dtype=np.int64), target_uv=np.zeros((0, 2)),
-            weight=np.zeros((0, 2)), intrinsics=self.K.numpy().copy(),
-            image_size=np.array(self.size, dtype=np.float64), T_bc=self.T_bc_np,
-            imu_acc=acc, imu_gyro=gyro, imu_dt=dt, imu_mask=mask,
-            bias_pred_acc=np.stack([sa.bpa, sb.bpa]), bias_pred_gyro=np.stack([sa.bpg, sb.bpg]),
-            imu=self.imu_cfg, prior=self._prior_on_oldest(),
-            zero_velocity=np.array([sa.still, sb.still]))
+        two = self._window(n_frames=2, prior=self._prior_on_oldest())
         try:
             prior = marginalize_oldest(two, self.solve_cfg).prior
         except AvioError as exc:
@@ -499,7 +493,7 @@ class VisualInertialOdometry(VisualOdometry):
         self._last_attempt_ns = int(t_ns)
         self._dynamic_init(frame_id, t_ns)
 
-    def _static_init(self, frame_id: int, t_ns: int, st) -> None:  # noqa: ANN001
+    def _static_init(self, frame_id: int, t_ns: int, st: StaticInit) -> None:
         """Every frame so far at rest in a gravity-aligned world: R from gravity, p = 0,
         v = 0, gyro bias from the IMU; zero-velocity priors until the camera moves."""
         g = self.graph
@@ -521,8 +515,7 @@ class VisualInertialOdometry(VisualOdometry):
     def _dynamic_init(self, frame_id: int, t_ns: int) -> None:
         """Visual-inertial alignment of the bootstrap's frames since it started."""
         cfg = self.vcfg
-        window = {fid: (self.graph.R[k], self.graph.t[k])
-                  for k, fid in enumerate(self.graph.frame_ids)}
+        window = self.graph.pose_map()
         times = {**self.history.t_ns, **dict(zip(self.graph.frame_ids, self.graph.t_ns,
                                                   strict=True))}
         lo = max(self._vo_start[1], t_ns - int(cfg.init_max_window_s * 1e9))
@@ -546,28 +539,26 @@ class VisualInertialOdometry(VisualOdometry):
         if not res.ok:
             log.info("alignment refused at frame %d: %s", frame_id, res.reason)
             return
-        self._apply_alignment(ids, R_vis, p_vis, res)
+        self._apply_alignment(ids, res)
         self._finish_init("dynamic", frame_id, t_ns, {
             "scale": float(res.scale), "bias_gyro": [float(x) for x in res.bias_gyro],
             "frames": len(ids)})
 
-    def _apply_alignment(self, ids: list[int], R_vis: np.ndarray, p_vis: np.ndarray,
-                         res) -> None:  # noqa: ANN001
+    def _apply_alignment(self, ids: list[int], res: AlignmentResult) -> None:
         """Map the bootstrap's frames (window and history) into the gravity-aligned metric
-        world: camera centres by s R_wv c + o, rotations by R_wv; inverse depths / s."""
+        world: camera centres as the alignment maps map points, rotations by R_wv; inverse
+        depths / s."""
         t_bc = self.T_bc_np[:3, 3]
-        s, R_wv = float(res.scale), np.asarray(res.R_wv)
-        c0 = p_vis[0] + R_vis[0] @ t_bc
-        o = (res.p_wb[0] + R_wv @ R_vis[0] @ t_bc) - s * R_wv @ c0
+        R_wv = np.asarray(res.R_wv)
 
         def to_world(R: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             Rn, pn = R.numpy(), p.numpy()
             Rw = R_wv @ Rn
-            pw = s * R_wv @ (pn + Rn @ t_bc) + o - Rw @ t_bc
+            pw = res.point_to_world(pn + Rn @ t_bc) - Rw @ t_bc
             return torch.as_tensor(Rw), torch.as_tensor(pw)
 
         g = self.graph
-        window = {fid: (g.R[k], g.t[k]) for k, fid in enumerate(g.frame_ids)}
+        window = g.pose_map()
         hist = PoseHistory()
         for fid, tt in self.history.t_ns.items():
             R, p = to_world(*self.history.resolve(fid, window))
@@ -580,7 +571,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.history = hist
         Rs, ps = zip(*(to_world(g.R[k], g.t[k]) for k in range(len(g))), strict=True)
         g.R, g.t = torch.stack(Rs), torch.stack(ps)
-        g.inv_depth = g.inv_depth / s
+        g.inv_depth = torch.as_tensor(res.metric_inverse_depth(g.inv_depth.numpy()))
         vel = {fid: res.v_w[i] for i, fid in enumerate(ids)}
         ba = np.asarray(res.bias_acc, dtype=np.float64)
         bg = np.asarray(res.bias_gyro, dtype=np.float64)

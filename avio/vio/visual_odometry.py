@@ -334,6 +334,4 @@ class VisualOdometry:
     def trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t_ns, p_wb, R_wb) of every frame seen so far (the window's current estimates)."""
         g = self.graph
-        window = {fid: (g.R[k], g.t[k]) for k, fid in enumerate(g.frame_ids)}
-        times = dict(zip(g.frame_ids, g.t_ns, strict=True))
-        return self.history.trajectory(window, times)
+        return self.history.trajectory(g.pose_map(), dict(zip(g.frame_ids, g.t_ns, strict=True)))
