@@ -364,9 +364,22 @@ def _display(path: Path) -> str:
 
 
 def repo_root() -> Path | None:
-    """The checkout that holds this package (the folder with ``pyproject.toml``), if any."""
-    root = Path(__file__).resolve().parents[1]
-    return root if (root / "pyproject.toml").is_file() else None
+    """The avio checkout: the one that holds this package, else (the package installed into
+    an environment from a checkout) the current folder or its nearest parent with avio's
+    ``pyproject.toml``; None outside any checkout."""
+    cwd = Path.cwd().resolve()
+    for root in (Path(__file__).resolve().parents[1], cwd, *cwd.parents):
+        if _is_avio_checkout(root):
+            return root
+    return None
+
+
+def _is_avio_checkout(folder: Path) -> bool:
+    project = folder / "pyproject.toml"
+    try:
+        return project.is_file() and 'name = "avio"' in project.read_text()
+    except OSError:
+        return False
 
 
 def portable_path(path: str | PurePath, *, outside: Literal["keep", "name"] = "keep",

@@ -19,7 +19,6 @@ import gtsam
 import numpy as np
 import torch
 
-from avio.backend.gtsam_window import make_pim
 from avio.backend.imu_jacobians import (
     bias_prior_terms,
     imu_information,
@@ -192,6 +191,10 @@ class TorchWindow:
 
 def combined_covariance(window: Window, k: int) -> np.ndarray:
     """Noise covariance (15, 15) of interval k's CombinedImuFactor, as GTSAM builds it."""
+    # Imported here: the torch replica loads without the GTSAM window and its C++ extension
+    # (pre-training imports it; a checkout without a build must still train).
+    from avio.backend.gtsam_window import make_pim
+
     pim = make_pim(window, k, combined=True)
     return np.asarray(gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), pim)
                       .noiseModel().covariance())

@@ -22,7 +22,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from avio import _cpp
 from avio.errors import AvioError, ConfigError
 from avio.learning.patchify import patch_offsets
 
@@ -66,6 +65,10 @@ def _correlation_cpp(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch
                      edge_dst: torch.Tensor, coords: torch.Tensor, radius: int,
                      patch_radius: int) -> torch.Tensor:
     """The C++ kernel on zero-copy numpy views; as many threads as torch uses."""
+    # Imported here: training runs the torch path and needs no C++ build (a checkout on
+    # PYTHONPATH, as torchrun's workers see it, trains without one).
+    from avio import _cpp
+
     if not hasattr(_cpp, "correlation"):
         raise AvioError(f"{_cpp.__file__} has no correlation kernel: rebuild avio._cpp")
 
