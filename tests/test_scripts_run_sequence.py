@@ -67,6 +67,15 @@ def test_run_sequence_vo_mode_keeps_visual_odometry(short_seq: Path, tmp_path: P
     assert len(read_tum(out / "trajectory.txt")) == 25
     ate = summary["metrics"]["ate_sim3"]
     assert ate["n"] == 25 and 0 <= ate["rmse"] < 0.05
+    # the same trajectory as the library's visual odometry with its own defaults (VO keeps
+    # its keyframing: the VIO config's gap of 3 must not leak into it)
+    from avio.data import open_sequence
+    from avio.vio.run import make_frontend, run_visual_odometry
+    from avio.vio.visual_odometry import VoConfig
+
+    with open_sequence(short_seq, start=40) as seq:
+        ref = run_visual_odometry(seq, make_frontend("learned"), VoConfig(), 25, progress=False)
+    assert np.allclose(read_tum(out / "trajectory.txt").p_wb, ref["p_wb"], atol=1e-6)
 
 
 def test_run_sequence_config_file_is_validated(short_seq: Path, tmp_path: Path) -> None:

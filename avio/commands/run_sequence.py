@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     from avio.io_utils import atomic_write_text
     from avio.learning.bias_net import BiasNet
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
+    from avio.vio.visual_odometry import VoConfig
 
     torch.set_num_threads(args.threads)
     config = build_config(args)
@@ -111,7 +112,11 @@ def main(argv: list[str] | None = None) -> int:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
                                          progress=not args.no_progress, bias_net=bias_net)
         else:
-            result = run_visual_odometry(seq, frontend, config.tracking, args.max_frames,
+            # Visual only keeps its own keyframing (no IMU: the gap is unbounded, VoConfig's
+            # default; the VIO config's gap of 3 would change the VO numbers).
+            vo_cfg = dataclasses.replace(config.tracking,
+                                         max_keyframe_gap=VoConfig.max_keyframe_gap)
+            result = run_visual_odometry(seq, frontend, vo_cfg, args.max_frames,
                                          progress=not args.no_progress)
         traj_path = save_trajectory(result, out / "trajectory.txt")
         fps = result["frames"] / result["wall_s"]
