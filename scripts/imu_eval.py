@@ -14,9 +14,9 @@ from pathlib import Path
 import _bootstrap  # noqa: F401
 import torch
 
+from avio.data.types import ImuNoise
 from avio.errors import AvioError, ConfigError
 from avio.eval.imu_bias import evaluate_bias_models, time_preintegration
-from avio.imu.params import ImuParams
 from avio.io_utils import atomic_write_text
 
 MODELS = ("zero", "constant", "learned", "learned_recursive", "oracle")
@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     except AvioError as exc:
         print(f"imu_eval: {exc}", file=sys.stderr)
         return 2
-    params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
+    params = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                      gyro_random_walk=2e-5)
     timing = {
         "preint_fwd_bwd_10x10_float32_ms": 1e3 * time_preintegration(params),
         "preint_fwd_bwd_10x10_float64_ms": 1e3 * time_preintegration(params, dtype=torch.float64),

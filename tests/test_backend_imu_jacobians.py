@@ -13,7 +13,6 @@ from avio.backend.imu_jacobians import (
     imu_terms,
     pose_prior_term,
 )
-from avio.backend.problem import imu_params
 from avio.backend.torch_ba import combined_covariance
 from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.factors.bias_prior import bias_prior_factor
@@ -37,7 +36,7 @@ def _setup(seed: int):
         values.insert(V(i), w.v_w[i])
         values.insert(B(i), gtsam.imuBias.ConstantBias(w.bias_acc[i], w.bias_gyro[i]))
     pre = preintegrate(T(w.imu_acc[:1]), T(w.imu_gyro[:1]), T(w.imu_dt[:1]),
-                       T(w.bias_pred_acc[:1]), T(w.bias_pred_gyro[:1]), imu_params(w.imu),
+                       T(w.bias_pred_acc[:1]), T(w.bias_pred_gyro[:1]), w.imu.noise,
                        mask=T(w.imu_mask[:1]))
     return w, values, pre
 
@@ -51,7 +50,7 @@ def _unwhitened(factor, values) -> tuple[np.ndarray, np.ndarray]:
 def _torch_blocks(w, pre, combined: bool):
     cov = T(combined_covariance(w, 0))[None] if combined else None
     term = imu_terms(T(w.R_wb[:2]), T(w.t_wb[:2]), T(w.v_w[:2]), T(w.bias_acc[:2]),
-                     T(w.bias_gyro[:2]), pre, imu_params(w.imu).gravity, cov)
+                     T(w.bias_gyro[:2]), pre, w.imu.noise.gravity_vector, cov)
     # GTSAM key order [x0, v0, x1, v1, b0 (, b1)] -> torch state columns.
     Ji, Jj = term.J_i[0].numpy(), term.J_j[0].numpy()
     blocks = [Ji[:, 0:6], Ji[:, 6:9], Jj[:, 0:6], Jj[:, 6:9], Ji[:, 9:15]]
@@ -84,7 +83,7 @@ def test_combined_imu_factor_blocks_equal_gtsam() -> None:
 
 def test_analytic_imu_jacobian_equals_autograd() -> None:
     w, _, pre = _setup(4)
-    g = imu_params(w.imu).gravity
+    g = w.imu.noise.gravity_vector
     args = [T(a[:1]) for a in (w.R_wb, w.t_wb, w.v_w)] + [T(a[1:2]) for a in
                                                          (w.R_wb, w.t_wb, w.v_w)]
     ba, bg = T(w.bias_acc[:1]), T(w.bias_gyro[:1])

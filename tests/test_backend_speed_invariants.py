@@ -24,11 +24,11 @@ from avio.backend.gtsam_window import (
 from avio.backend.marginalization import marginalize_oldest
 from avio.backend.problem import SolveConfig
 from avio.backend.visual_schur import VisualSchur
+from avio.data.types import ImuNoise
 from avio.errors import ConfigError
 from avio.eval.profiling import profile_preset, time_call
 from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 from avio.factors.keys import D, X
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate
 
 SMALL = WindowPreset(5, 8, 4)
@@ -107,7 +107,8 @@ def test_padded_steps_anywhere_are_identity_steps() -> None:
     mask[:, 0] = True
     ba = torch.tensor(rng.normal(size=(B, 3)) * 0.1)
     bg = torch.tensor(rng.normal(size=(B, 3)) * 0.01)
-    params = ImuParams(0.02, 0.002, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.002, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     for scheme in ("tangent", "product"):
         both = preintegrate(acc, gyro, dt, ba, bg, params, mask=mask, scheme=scheme,
                             combined=True)

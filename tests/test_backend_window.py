@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,14 @@ import pytest
 
 from avio.backend.gtsam_window import make_pim
 from avio.backend.marginalization import drop_oldest
-from avio.backend.window import MarginalPrior, load_window, merge_out_keyframe, save_window
+from avio.backend.window import (
+    ImuConfig,
+    MarginalPrior,
+    load_window,
+    merge_out_keyframe,
+    save_window,
+)
+from avio.data.types import ImuNoise
 from avio.errors import DataError
 from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 
@@ -108,3 +116,28 @@ def test_merge_out_keyframe_re_preintegrates_the_raw_samples() -> None:
     assert not np.isin(m.edge_dst, [4]).any()
     with pytest.raises(ValueError):
         merge_out_keyframe(w, 0)
+
+
+def test_imu_config_round_trips_and_old_layout_loads(tmp_path: Path) -> None:
+    w = make_synthetic_window(2, SMALL)
+    w.imu = ImuConfig(noise=ImuNoise(acc_noise_density=0.011, gyro_noise_density=0.0012,
+                                     acc_random_walk=0.0013, gyro_random_walk=1.4e-5,
+                                     integration_sigma=2e-4, gravity=9.79, rate_hz=400.0),
+                      bias_prior_sigma_acc=0.03, bias_prior_sigma_gyro=0.004)
+    path = tmp_path / "w.npz"
+    save_window(w, path)
+    assert load_window(path).imu == w.imu
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    # Before ImuConfig held an ImuNoise: 8 values, no rate_hz (loads with the default rate).
+    np.savez(tmp_path / "old.npz", **dict(data, imu_config=data["imu_config"][:8]))
+    assert load_window(tmp_path / "old.npz").imu == replace(
+        w.imu, noise=replace(w.imu.noise, rate_hz=200.0))
+    bad = data["imu_config"].copy()
+    bad[1] = -1.0
+    np.savez(tmp_path / "bad.npz", **dict(data, imu_config=bad))
+    with pytest.raises(DataError, match="bad.npz.*gyro_noise_density"):
+        load_window(tmp_path / "bad.npz")
+    np.savez(tmp_path / "short.npz", **dict(data, imu_config=bad[:5]))
+    with pytest.raises(DataError, match="imu_config"):
+        load_window(tmp_path / "short.npz")

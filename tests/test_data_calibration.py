@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.asl import T_BS, sensor_yaml
+from helpers.asl import IMU_YAML, T_BS, sensor_yaml
 from scipy.spatial.transform import Rotation
 
 from avio.data.calibration import (
@@ -14,7 +14,9 @@ from avio.data.calibration import (
     read_euroc_camera,
     read_kalibr_camchain,
 )
-from avio.errors import CalibrationError
+from avio.data.csv_io import read_imu_noise
+from avio.data.types import ImuNoise
+from avio.errors import CalibrationError, ConfigError
 
 TUMVI_INTR = [190.97847715128717, 190.9733070521226, 254.93170605935475, 256.8974428996504]
 TUMVI_DIST = [0.0034823894022493434, 0.0007150348452162257, -0.0020532361418706202,
@@ -143,3 +145,53 @@ def test_camchain_without_cam0_entry(tmp_path: Path) -> None:
     p.write_text(camchain_yaml(np.eye(4)).replace("cam0:", "cam1:"))
     with pytest.raises(CalibrationError, match="cam0"):
         read_kalibr_camchain(p)
+
+
+def test_imu_noise_is_keyword_only_with_euroc_like_defaults() -> None:
+    with pytest.raises(TypeError):
+        ImuNoise(1.6968e-04, 1.9393e-05, 2.0e-3, 3.0e-3)  # type: ignore[misc]
+    n = ImuNoise()
+    assert (n.acc_noise_density, n.gyro_noise_density, n.acc_random_walk,
+            n.gyro_random_walk) == (2.0e-3, 1.7e-4, 3.0e-3, 1.9e-5)
+    assert (n.integration_sigma, n.gravity, n.rate_hz) == (1e-4, 9.81, 200.0)
+    g = ImuNoise(gravity=9.79).gravity_vector
+    assert g.dtype == np.float64 and g.shape == (3,)
+    np.testing.assert_array_equal(g, [0.0, 0.0, -9.79])
+
+
+@pytest.mark.parametrize("name", ["acc_noise_density", "gyro_noise_density", "acc_random_walk",
+                                  "gyro_random_walk", "integration_sigma", "gravity", "rate_hz"])
+@pytest.mark.parametrize("value", [-1e-3, float("nan"), float("inf"), "abc"])
+def test_imu_noise_rejects_bad_values(name: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=name):
+        ImuNoise(**{name: value})
+
+
+def test_imu_noise_zero_only_where_it_means_something() -> None:
+    assert ImuNoise(integration_sigma=0.0).integration_sigma == 0.0
+    for name in ("acc_noise_density", "gyro_noise_density", "gravity", "rate_hz"):
+        with pytest.raises(ConfigError, match=name):
+            ImuNoise(**{name: 0.0})
+
+
+def test_read_imu_noise_maps_gyro_and_acc_keys(tmp_path: Path) -> None:
+    p = tmp_path / "sensor.yaml"
+    p.write_text(IMU_YAML)
+    n = read_imu_noise(p)
+    assert (n.gyro_noise_density, n.gyro_random_walk) == (1.6968e-04, 1.9393e-05)
+    assert (n.acc_noise_density, n.acc_random_walk, n.rate_hz) == (2.0e-3, 3.0e-3, 200.0)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("accelerometer_noise_density", "-2.0e-3"), ("gyroscope_random_walk", ".nan"),
+    ("gyroscope_noise_density", "0.0"), ("rate_hz", "-200"),
+])
+def test_read_imu_noise_bad_value_names_the_file(tmp_path: Path, key: str, value: str) -> None:
+    p = tmp_path / "imu0" / "sensor.yaml"
+    p.parent.mkdir()
+    lines = [ln for ln in IMU_YAML.splitlines() if not ln.startswith(f"{key}:")]
+    p.write_text("\n".join(lines + [f"{key}: {value}"]) + "\n")
+    with pytest.raises(CalibrationError) as info:
+        read_imu_noise(p)
+    assert info.value.path == p
+    assert str(p) in str(info.value)

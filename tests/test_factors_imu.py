@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avio.data.csv_io import read_imu_csv, read_imu_noise
+from avio.data.types import ImuNoise
 from avio.factors.imu import (
     combined_imu_factor,
     combined_pim_from_samples,
@@ -19,7 +20,7 @@ from avio.factors.imu import (
     to_constant_bias,
 )
 from avio.geometry import so3
-from avio.imu.params import ImuParams
+from avio.imu.params import combined_preintegration_params, preintegration_params
 from avio.imu.preintegration import intervals_from_samples, preintegrate, preintegrate_samples
 from avio.imu.residuals import combined_residual_covariance, imu_residual, residual_covariance
 
@@ -29,7 +30,7 @@ X, V, Bk = (lambda i, c=c: gtsam.symbol(c, i) for c in "xvb")
 @pytest.fixture(scope="module")
 def real_imu():  # noqa: ANN201
     root = require(EUROC_IMU_GT / "V2_02_medium" / "mav0" / "imu0")
-    params = ImuParams.from_noise(read_imu_noise(root / "sensor.yaml"))
+    params = read_imu_noise(root / "sensor.yaml")
     return read_imu_csv(root / "data.csv"), params
 
 
@@ -54,7 +55,7 @@ def test_torch_residual_equals_gtsam_factor_errors(real_imu, seed: int, n: int) 
     (R_i, p_i, v_i), (R_j, p_j, v_j) = _state(rng), _state(rng)
     b_a = torch.tensor(ba + rng.normal(size=3) * 0.05)[None]
     b_g = torch.tensor(bg + rng.normal(size=3) * 0.005)[None]
-    r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, b_a, b_g, params.gravity)[0].numpy()
+    r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, b_a, b_g, params.gravity_vector)[0].numpy()
 
     pim = pim_from_samples(seg, ba, bg, params)
     f = imu_factor(X(0), V(0), X(1), V(1), Bk(0), pim)
@@ -78,7 +79,7 @@ def test_factor_error_is_whitened_torch_residual(real_imu) -> None:
                                torch.zeros(1, 3, dtype=torch.float64), params)
     (R_i, p_i, v_i), (R_j, p_j, v_j) = _state(rng, 0.1), _state(rng, 0.1)
     zt = torch.zeros(1, 3, dtype=torch.float64)
-    r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, zt, zt, params.gravity)[0].numpy()
+    r = imu_residual(R_i, p_i, v_i, R_j, p_j, v_j, pre, zt, zt, params.gravity_vector)[0].numpy()
     C = residual_covariance(pre)[0].numpy()
     expected = 0.5 * r @ np.linalg.solve(C, r)
     f = imu_factor(X(0), V(0), X(1), V(1), Bk(0), pim_from_samples(seg, z, z, params))
@@ -92,14 +93,15 @@ def test_factor_error_is_whitened_torch_residual(real_imu) -> None:
 
 
 def test_params_pin_the_component_wise_chart_and_densities() -> None:
-    params = ImuParams(0.02, 0.0017, 0.003, 2e-5, integration_sigma=1e-3)
-    for p in (params.to_gtsam(), params.to_gtsam_combined()):
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.0017, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5, integration_sigma=1e-3)
+    for p in (preintegration_params(params), combined_preintegration_params(params)):
         assert p.getImuFactorErrorMode() == gtsam.ImuFactorErrorMode.ComponentWise
         np.testing.assert_allclose(p.getAccelerometerCovariance(), np.eye(3) * 4e-4)
         np.testing.assert_allclose(p.getGyroscopeCovariance(), np.eye(3) * 0.0017**2)
         np.testing.assert_allclose(p.getIntegrationCovariance(), np.eye(3) * 1e-6)
         np.testing.assert_allclose(p.n_gravity, [0, 0, -9.81])
-    pc = params.to_gtsam_combined()
+    pc = combined_preintegration_params(params)
     np.testing.assert_allclose(pc.getBiasAccCovariance(), np.eye(3) * 0.003**2)
     np.testing.assert_allclose(pc.getBiasOmegaCovariance(), np.eye(3) * 4e-10)
 

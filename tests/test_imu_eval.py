@@ -12,7 +12,6 @@ from helpers import EUROC_IMU_GT, load_script, require
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
 from avio.errors import EvaluationError
 from avio.eval import imu_bias as ev
-from avio.imu.params import ImuParams
 
 SEQ = "V1_02_medium"
 
@@ -51,7 +50,7 @@ def test_imu_eval_script_on_a_short_slice(seq, tmp_path, capsys) -> None:
 def test_constant_fit_recovers_the_dataset_bias(seq) -> None:
     mav = seq / "mav0"
     imu = read_imu_csv(mav / "imu0" / "data.csv")
-    params = ImuParams.from_noise(read_imu_noise(mav / "imu0" / "sensor.yaml"))
+    params = read_imu_noise(mav / "imu0" / "sensor.yaml")
     gt = read_groundtruth(mav / "state_groundtruth_estimate0" / "data.csv")
     kf = ev.keyframe_states(gt, imu, duration_s=6.0)
     ba, bg = ev.constant_bias_fit(kf, params, first_s=6.0)
@@ -90,7 +89,7 @@ def test_gt_position_steps_invalidate_only_the_intervals_they_touch(seq) -> None
     assert 1 <= bad.size <= 3
     t_bad = kf.t_ns[bad[0]], kf.t_ns[bad[-1] + 1]
     assert t_bad[0] - 60_000_000 <= gt.t_ns[k] <= t_bad[1] + 60_000_000
-    params = ImuParams.from_noise(read_imu_noise(mav / "imu0" / "sensor.yaml"))
+    params = read_imu_noise(mav / "imu0" / "sensor.yaml")
     r = ev.residuals_at(kf, kf.ba[:-1] if kf.ba is not None else np.zeros(3),
                         kf.bg[:-1] if kf.bg is not None else np.zeros(3), params)
     assert ev.rms(r, kf.valid)["rms_pos_m"] < 0.5 * ev.rms(r)["rms_pos_m"]

@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 
 from avio.data.csv_io import read_imu_csv, read_imu_noise
 from avio.data.imu_interp import imu_between
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
+from avio.errors import ConfigError
 from avio.geometry import so3
-from avio.imu.params import ImuParams
+from avio.imu.params import preintegration_params
 from avio.imu.preintegration import (
     _dexp_apply_jacobian,
     intervals_from_samples,
@@ -27,14 +28,15 @@ SEQ = "V1_02_medium"
 
 
 @pytest.fixture(scope="module")
-def real_imu() -> tuple[ImuSamples, ImuParams]:
+def real_imu() -> tuple[ImuSamples, ImuNoise]:
     root = require(EUROC_IMU_GT / SEQ / "mav0" / "imu0")
-    params = ImuParams.from_noise(read_imu_noise(root / "sensor.yaml"))
+    params = read_imu_noise(root / "sensor.yaml")
     return read_imu_csv(root / "data.csv"), params
 
 
-def _gtsam_pim(seg: ImuSamples, ba: np.ndarray, bg: np.ndarray, params: ImuParams):
-    pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(), gtsam.imuBias.ConstantBias(ba, bg))
+def _gtsam_pim(seg: ImuSamples, ba: np.ndarray, bg: np.ndarray, params: ImuNoise):
+    pim = gtsam.PreintegratedImuMeasurements(preintegration_params(params),
+                                             gtsam.imuBias.ConstantBias(ba, bg))
     for k in range(len(seg) - 1):
         pim.integrateMeasurement(seg.acc[k], seg.gyro[k], (seg.t_ns[k + 1] - seg.t_ns[k]) * 1e-9)
     return pim
@@ -92,7 +94,7 @@ def test_corrected_matches_gtsam_predict(real_imu) -> None:
     dba, dbg = np.array([0.02, 0.01, -0.03]), np.array([-0.003, 0.001, 0.002])
     pred = pim.predict(gtsam.NavState(), gtsam.imuBias.ConstantBias(ba + dba, bg + dbg))
     dR, dp, dv = pre.corrected(torch.tensor(ba + dba)[None], torch.tensor(bg + dbg)[None])
-    T, g = pim.deltaTij(), params.gravity_np
+    T, g = pim.deltaTij(), params.gravity_vector
     np.testing.assert_allclose(dR[0].numpy(), pred.attitude().matrix(), atol=1e-12)
     np.testing.assert_allclose(dp[0].numpy() + 0.5 * g * T * T, pred.position(), atol=1e-12)
     np.testing.assert_allclose(dv[0].numpy() + g * T, pred.velocity(), atol=1e-12)
@@ -129,7 +131,8 @@ def test_product_bias_jacobians_match_finite_differences(scheme: str) -> None:
     acc = torch.tensor(rng.normal(size=(1, N, 3)) + [0, 0, 9.81])
     gyro = torch.tensor(rng.normal(size=(1, N, 3)) * 0.8)
     dt = torch.full((1, N), 0.005, dtype=torch.float64)
-    params = ImuParams(0.02, 0.002, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.002, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     ba = torch.tensor(rng.normal(size=(1, 3)) * 0.1)
     bg = torch.tensor(rng.normal(size=(1, 3)) * 0.01)
     pre = preintegrate(acc, gyro, dt, ba, bg, params, scheme=scheme)
@@ -163,7 +166,8 @@ def test_gradcheck_float64(scheme: str) -> None:
     W3 = torch.tensor(rng.normal(size=(3, 3)))
     ba = torch.tensor(rng.normal(size=(B, 3)) * 0.1, requires_grad=True)
     bg = torch.tensor(rng.normal(size=(B, 3)) * 0.1, requires_grad=True)
-    params = ImuParams(0.02, 0.002, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.002, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
 
     def f(a, w, b_a, b_g):  # noqa: ANN001, ANN202
         p = preintegrate(a, w, dt, b_a, b_g, params, mask=mask, scheme=scheme)
@@ -176,7 +180,8 @@ def test_gradcheck_float64(scheme: str) -> None:
 
 def test_padding_mask_equals_unpadded() -> None:
     rng = np.random.default_rng(2)
-    params = ImuParams(0.02, 0.002, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.002, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     t = np.cumsum(rng.uniform(0.004, 0.006, size=12)).astype(np.float64)
     t_ns = np.round(t * 1e9).astype(np.int64)
     full = ImuSamples(t_ns, rng.normal(size=(12, 3)), rng.normal(size=(12, 3)) + [0, 0, 9.81])
@@ -220,7 +225,8 @@ def test_merge_reintegrates_raw_samples(real_imu) -> None:
 
 
 def test_bad_inputs_raise() -> None:
-    params = ImuParams(0.02, 0.002, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.002, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     z3 = torch.zeros(1, 3, dtype=torch.float64)
     acc = torch.zeros(1, 2, 3, dtype=torch.float64)
     with pytest.raises(ValueError, match="dt > 0"):
@@ -229,8 +235,9 @@ def test_bad_inputs_raise() -> None:
         preintegrate(acc, acc, torch.full((1, 2), 0.01), z3, z3, params, scheme="euler")
     with pytest.raises(ValueError, match="dt must be"):
         preintegrate(acc, acc, torch.full((1, 3), 0.01), z3, z3, params)
-    with pytest.raises(ValueError, match="positive"):
-        ImuParams(0.0, 0.002, 0.003, 2e-5)
+    with pytest.raises(ConfigError, match="acc_noise_density"):
+        ImuNoise(acc_noise_density=0.0, gyro_noise_density=0.002, acc_random_walk=0.003,
+                 gyro_random_walk=2e-5)
     with pytest.raises(ValueError):
         intervals_from_samples([])
 
@@ -261,7 +268,8 @@ def test_matches_gtsam_on_fast_synthetic_rotation(seed: int, rate: float) -> Non
     acc = rng.normal(size=(n, 3)) * 2 + [0, 0, 9.81]
     t_ns = np.cumsum(rng.integers(4_000_000, 6_000_000, size=n + 1)).astype(np.int64)
     seg = ImuSamples(t_ns, np.vstack([gyro, gyro[-1:]]), np.vstack([acc, acc[-1:]]))
-    params = ImuParams(0.02, 0.0017, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.0017, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     ba, bg = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.05
     pre = preintegrate_samples([seg], torch.tensor(ba)[None], torch.tensor(bg)[None], params)
     pim = _gtsam_pim(seg, ba, bg, params)

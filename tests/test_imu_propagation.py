@@ -8,14 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
 from avio.geometry.so3_np import so3_exp
-from avio.imu.params import ImuParams
+from avio.imu.params import preintegration_params
 from avio.imu.propagation import propagate
 
-PARAMS = ImuParams(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
-                   gyro_random_walk=1.9e-5)
+PARAMS = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                  gyro_random_walk=1.9e-5)
 
 
 def _random_case(seed: int, n: int) -> tuple:
@@ -31,7 +31,7 @@ def _random_case(seed: int, n: int) -> tuple:
 
 def _gtsam_predict(R, p, v, samples, ba, bg, params):  # noqa: ANN001, ANN202
     bias = gtsam.imuBias.ConstantBias(ba, bg)
-    pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(), bias)
+    pim = gtsam.PreintegratedImuMeasurements(preintegration_params(params), bias)
     for k in range(len(samples) - 1):
         dt = (samples.t_ns[k + 1] - samples.t_ns[k]) * 1e-9
         pim.integrateMeasurement(samples.acc[k], samples.gyro[k], dt)
@@ -51,7 +51,8 @@ def test_matches_gtsam_predict(seed: int, n: int) -> None:
 
 
 def test_other_gravity_matches_gtsam() -> None:
-    params = ImuParams(2e-3, 1.7e-4, 3e-3, 1.9e-5, gravity=(0.3, -0.2, -9.79))
+    params = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                      gyro_random_walk=1.9e-5, gravity=9.79)
     R, p, v, samples, ba, bg = _random_case(7, 40)
     for a, b in zip(propagate(R, p, v, samples, ba, bg, params),
                     _gtsam_predict(R, p, v, samples, ba, bg, params), strict=True):

@@ -9,15 +9,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.factors.imu import pim_from_samples
 from avio.geometry import so3
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate, preintegrate_samples
 from avio.imu.residuals import imu_loss, imu_loss_terms, imu_residual, residual_covariance
 
-PARAMS = ImuParams(0.02, 0.0017, 0.003, 2e-5)
-G = PARAMS.gravity
+PARAMS = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.0017, acc_random_walk=0.003,
+                  gyro_random_walk=2e-5)
+G = PARAMS.gravity_vector
 
 
 def _samples(seed: int, n: int = 21) -> ImuSamples:

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import WeightsError
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet, BiasNormalization
@@ -57,7 +56,8 @@ def test_padding_mask_gives_the_unpadded_prediction() -> None:
 def test_learns_a_constant_bias_through_the_imu_loss() -> None:
     """Online steps on the IMU loss pull the prediction towards the true bias."""
     torch.manual_seed(2)
-    params = ImuParams(0.02, 0.0017, 0.003, 2e-5)
+    params = ImuNoise(acc_noise_density=0.02, gyro_noise_density=0.0017, acc_random_walk=0.003,
+                      gyro_random_walk=2e-5)
     rng = np.random.default_rng(3)
     B, N = 8, 20
     acc = torch.tensor(rng.normal(size=(B, N, 3)) + [9.81, 0, 0])
@@ -68,7 +68,7 @@ def test_learns_a_constant_bias_through_the_imu_loss() -> None:
     truth = preintegrate(acc, gyro, dt, true_ba, true_bg, params)
     eye = torch.eye(3, dtype=torch.float64).expand(B, 3, 3)
     z = torch.zeros(B, 3, dtype=torch.float64)
-    g = torch.tensor(params.gravity, dtype=torch.float64)
+    g = torch.tensor(params.gravity_vector, dtype=torch.float64)
     T = truth.dt[:, None]
     R_j, p_j, v_j = truth.dR, 0.5 * g * T * T + truth.dp, g * T + truth.dv
     # Learning from zero needs corrections as large as the bias itself.
@@ -78,7 +78,7 @@ def test_learns_a_constant_bias_through_the_imu_loss() -> None:
     for _ in range(60):
         ba, bg = net(acc.float(), gyro.float(), None, z.float(), z.float())
         pre = preintegrate(acc, gyro, dt, ba.double(), bg.double(), params)
-        loss = imu_loss(eye, z, z, R_j, p_j, v_j, pre, params.gravity)
+        loss = imu_loss(eye, z, z, R_j, p_j, v_j, pre, params.gravity_vector)
         errs.append(((ba.double() - true_ba).norm() + 10 * (bg.double() - true_bg).norm()).item())
         opt.zero_grad()
         loss.backward()

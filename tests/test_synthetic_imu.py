@@ -167,7 +167,8 @@ def test_numpy_so3_matches_shared_torch_so3(w):
 def test_noise_and_bias_walk_statistics():
     _, tr = _trajectory("euroc_like", 0)
     s = tr.evaluate(np.arange(40000) / 200.0)
-    noise = ImuNoise(2e-4, 3e-5, 2e-3, 3e-3, 200.0)
+    noise = ImuNoise(gyro_noise_density=2e-4, gyro_random_walk=3e-5, acc_noise_density=2e-3,
+                     acc_random_walk=3e-3, rate_hz=200.0)
     zero = np.zeros(3)
     clean = synthesize_imu(s, noise, np.random.default_rng(1), zero, zero, noise_scale=0.0)
     noisy = synthesize_imu(s, noise, np.random.default_rng(1), zero, zero, noise_scale=1.0)

@@ -9,16 +9,15 @@ import pytest
 import torch
 
 from avio.data.imu_interp import imu_between
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
 from avio.geometry.so3_np import so3_exp, so3_log
-from avio.imu.params import ImuParams
 from avio.imu.propagation import propagate
 from avio.vio.alignment import align_visual_inertial
 
 G = 9.81
-PARAMS = ImuParams(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
-                   gyro_random_walk=1.9e-5)
+PARAMS = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                  gyro_random_walk=1.9e-5)
 BG = np.array([0.01, -0.02, 0.015])
 VIS_SCALE = 0.37  # visual units per metre (camera-centre terms): the alignment should find 1/0.37
 # EuRoC's cam0 extrinsic (body = IMU frame).

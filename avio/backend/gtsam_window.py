@@ -29,12 +29,12 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from avio.backend.problem import SolveConfig, check_window_for, imu_params
+from avio.backend.problem import SolveConfig, check_window_for
 from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import SolverError
 from avio.factors.bias_prior import bias_prior_factor
-from avio.factors.imu import imu_factor
+from avio.factors.imu import imu_factor, integrate_measurements
 from avio.factors.keys import B, D, V, X
 from avio.factors.reprojection import (
     ReprojectionCache,
@@ -43,6 +43,7 @@ from avio.factors.reprojection import (
     reprojection_terms,
 )
 from avio.geometry.se3 import pose_from_gtsam, pose_to_gtsam
+from avio.imu.params import combined_preintegration_params, preintegration_params
 
 
 class GtsamGraph:
@@ -123,17 +124,17 @@ def visual_problem(window: Window) -> VisualProblem:
 
 
 def make_pim(window: Window, k: int, combined: bool = False):  # noqa: ANN201 - gtsam pim
-    """GTSAM preintegration of interval k -> k+1 at the predicted bias of keyframe k."""
-    params = imu_params(window.imu)
+    """GTSAM preintegration of interval k -> k+1 at the predicted bias of keyframe k (its valid,
+    unpadded samples through ``avio.factors.imu.integrate_measurements``)."""
+    noise = window.imu.noise
     bias = gtsam.imuBias.ConstantBias(window.bias_pred_acc[k], window.bias_pred_gyro[k])
     if combined:
-        pim = gtsam.PreintegratedCombinedMeasurements(params.to_gtsam_combined(), bias)
+        pim = gtsam.PreintegratedCombinedMeasurements(combined_preintegration_params(noise), bias)
     else:
-        pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(), bias)
-    for n in np.nonzero(window.imu_mask[k])[0]:
-        pim.integrateMeasurement(window.imu_acc[k, n], window.imu_gyro[k, n],
-                                 float(window.imu_dt[k, n]))
-    return pim
+        pim = gtsam.PreintegratedImuMeasurements(preintegration_params(noise), bias)
+    valid = np.asarray(window.imu_mask[k], dtype=bool)
+    return integrate_measurements(pim, window.imu_acc[k][valid], window.imu_gyro[k][valid],
+                                  window.imu_dt[k][valid])
 
 
 def insert_states(window: Window, values: gtsam.Values, with_imu: bool,

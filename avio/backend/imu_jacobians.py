@@ -1,11 +1,11 @@
 """IMU, bias-prior and gauge-prior terms of the torch replica, with GTSAM's Jacobians.
 
 The ImuFactor error (``avio.imu.residuals.imu_residual``, GTSAM's component-wise error mode that
-``ImuParams.to_gtsam()`` pins) with analytic Jacobians w.r.t. the GTSAM perturbations (Pose3
-right perturbation [rot, trans], additive velocity and bias). For that mode GTSAM's Jacobians
-are the exact derivatives of the error: ``tests/test_backend_imu_jacobians.py`` checks every
-block against ``ImuFactor.linearize()`` and ``CombinedImuFactor.linearize()`` and against
-autograd, so the replica solves the same linear systems. Everything is differentiable, so
+``avio.imu.params.preintegration_params`` pins) with analytic Jacobians w.r.t. the GTSAM
+perturbations (Pose3 right perturbation [rot, trans], additive velocity and bias). For that mode
+GTSAM's Jacobians are the exact derivatives of the error: ``tests/test_backend_imu_jacobians.py``
+checks every block against ``ImuFactor.linearize()`` and ``CombinedImuFactor.linearize()`` and
+against autograd, so the replica solves the same linear systems. Everything is differentiable, so
 gradients reach the preintegration (and through it the predicted bias).
 
 Each term is returned as per-keyframe Jacobian blocks over the 15-dim keyframe state

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from avio.backend.window import ImuConfig, Window
+from avio.backend.window import Window
 from avio.errors import ConfigError
-from avio.imu.params import ImuParams
 
 MODES = ("visual", "learned", "random_walk")
 
@@ -50,12 +49,6 @@ class SolveConfig:
     def block(self) -> int:
         """State dimension per keyframe: 6 (pose) or 15 (pose, velocity, bias)."""
         return 15 if self.uses_imu else 6
-
-
-def imu_params(cfg: ImuConfig) -> ImuParams:
-    """The IMU engineer's ``ImuParams`` of a window's IMU configuration (gravity -z)."""
-    return ImuParams(cfg.acc_noise_density, cfg.gyro_noise_density, cfg.acc_random_walk,
-                     cfg.gyro_random_walk, cfg.integration_sigma, (0.0, 0.0, -cfg.gravity))
 
 
 def check_window_for(window: Window, config: SolveConfig) -> None:

@@ -26,7 +26,7 @@ from avio.backend.imu_jacobians import (
     pose_prior_term,
     vector_prior_term,
 )
-from avio.backend.problem import SolveConfig, imu_params
+from avio.backend.problem import SolveConfig
 from avio.backend.schur import schur_solve
 from avio.backend.visual_terms import (
     EdgeIndex,
@@ -256,7 +256,7 @@ def preintegrate_window(tw: TorchWindow) -> Preintegration | None:
     if tw.R_wb.shape[0] < 2:
         return None
     return preintegrate(tw.imu_acc, tw.imu_gyro, tw.imu_dt, tw.bias_pred_acc[:-1],
-                        tw.bias_pred_gyro[:-1], imu_params(tw.imu), mask=tw.imu_mask)
+                        tw.bias_pred_gyro[:-1], tw.imu.noise, mask=tw.imu_mask)
 
 
 def window_gauss_newton(tw: TorchWindow, config: SolveConfig,
@@ -279,7 +279,6 @@ def window_gauss_newton(tw: TorchWindow, config: SolveConfig,
         return TorchSolution(R, t, v, ba, bg, d)
     if config.mode == "random_walk" and tw.combined_cov is None and K > 1:
         raise ConfigError("random-walk mode needs TorchWindow.from_window(..., random_walk=True)")
-    params = imu_params(tw.imu)
     if pre is None:
         pre = preintegrate_window(tw)
     R0, t0, v0, ba0, bg0 = R[0].detach(), t[0].detach(), v[0].detach(), ba[0], bg[0]
@@ -290,7 +289,7 @@ def window_gauss_newton(tw: TorchWindow, config: SolveConfig,
     if K > 1:
         info = imu_information(pre, tw.combined_cov if config.mode == "random_walk" else None)
     for _ in range(config.iters):
-        ne = _vi_system(tw, config, pre, params, R, t, v, ba, bg, d, (R0, t0, v0, ba0, bg0),
+        ne = _vi_system(tw, config, pre, R, t, v, ba, bg, d, (R0, t0, v0, ba0, bg0),
                         index, info)
         dx, dd = schur_solve(ne.to(torch.float64), free, config.damping)  # float64 solve
         dx, dd = dx.to(R.dtype).view(K, 15), dd.to(d.dtype)
@@ -309,15 +308,14 @@ def window_cost(tw: TorchWindow, config: SolveConfig, sol: TorchSolution) -> tor
         return visual_cost(sol.R_wb, sol.t_wb, sol.inv_depth, tw.patch_uv, tw.patch_frame,
                            tw.edge_patch, tw.edge_dst, tw.target_uv, tw.weight, tw.intrinsics,
                            tw.T_bc, tw.image_size)
-    params = imu_params(tw.imu)
     pre = preintegrate_window(tw)
     first = (tw.R_wb[0], tw.t_wb[0], tw.v_w[0], tw.bias_acc[0], tw.bias_gyro[0])
-    ne = _vi_system(tw, config, pre, params, sol.R_wb, sol.t_wb, sol.v_w, sol.bias_acc,
+    ne = _vi_system(tw, config, pre, sol.R_wb, sol.t_wb, sol.v_w, sol.bias_acc,
                     sol.bias_gyro, sol.inv_depth, first)
     return ne.cost
 
 
-def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, bg, d, first,
+def _vi_system(tw: TorchWindow, config: SolveConfig, pre, R, t, v, ba, bg, d, first,
                index: EdgeIndex | None = None, imu_info: torch.Tensor | None = None
                ) -> NormalEquations:
     """Normal equations of the full window at one linearisation point (15 dims / keyframe)."""
@@ -334,7 +332,7 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, params, R, t, v, ba, b
     cost = vb.cost
     if K > 1:
         cov = tw.combined_cov if config.mode == "random_walk" else None
-        term = imu_terms(R, t, v, ba, bg, pre, params.gravity, cov, imu_info)
+        term = imu_terms(R, t, v, ba, bg, pre, tw.imu.noise.gravity_vector, cov, imu_info)
         Hb, gb = _scatter_pair(Hb, gb, K, term)
         cost = cost + _term_cost(term)
     unary = []

@@ -4,7 +4,8 @@ Keyframe states (T_wb, v_w, b_a, b_g), patches anchored in their source keyframe
 depth each, edges (patch -> target keyframe) with the target pixel p_hat and the 2-value weight
 from the predicted confidence, raw IMU samples of each interval between consecutive keyframes
 (kept raw so that dropping a keyframe re-preintegrates the merged interval), the predicted
-biases, the camera, and an optional Gaussian prior left by marginalisation.
+biases, the IMU noise and bias-prior sigmas (``ImuConfig``), the camera, and an optional
+Gaussian prior left by marginalisation.
 Saved as ``.npz`` (atomic write); loading a bad file raises ``DataError`` naming the file.
 """
 
@@ -16,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from avio.errors import DataError
+from avio.data.types import ImuNoise
+from avio.errors import ConfigError, DataError
 from avio.io_utils import atomic_path
 
 STATE_DIM = 15  # per keyframe: [rot 3, trans 3] (Pose3 tangent), vel 3, bias [acc 3, gyro 3]
@@ -44,16 +46,38 @@ class MarginalPrior:
 
 @dataclass
 class ImuConfig:
-    """IMU noise (continuous-time densities, EuRoC sensor.yaml units), gravity and bias prior."""
+    """The window's IMU noise model (densities, integration noise, gravity) and bias prior."""
 
-    acc_noise_density: float = 2.0e-3
-    gyro_noise_density: float = 1.7e-4
-    acc_random_walk: float = 3.0e-3
-    gyro_random_walk: float = 1.9e-5
-    integration_sigma: float = 1e-4  # m/s/sqrt(Hz), GTSAM integrationCovariance 1e-8 I
-    gravity: float = 9.81
+    noise: ImuNoise = field(default_factory=ImuNoise)
     bias_prior_sigma_acc: float = 0.02  # hand-set sigma of the learned-bias prior (Eq. 11-12)
     bias_prior_sigma_gyro: float = 0.002
+
+
+# The ``imu_config`` array of a saved window, in this order. Files written before ImuConfig held
+# an ImuNoise store the first 8 values (no rate_hz) and load with the default rate.
+_IMU_CONFIG_NOISE = ("acc_noise_density", "gyro_noise_density", "acc_random_walk",
+                     "gyro_random_walk", "integration_sigma", "gravity")
+_IMU_CONFIG_LAYOUT = _IMU_CONFIG_NOISE + ("bias_prior_sigma_acc", "bias_prior_sigma_gyro",
+                                          "rate_hz")
+
+
+def _imu_config_array(cfg: ImuConfig) -> np.ndarray:
+    vals = [getattr(cfg.noise, n) for n in _IMU_CONFIG_NOISE]
+    vals += [cfg.bias_prior_sigma_acc, cfg.bias_prior_sigma_gyro, cfg.noise.rate_hz]
+    return np.array(vals, dtype=np.float64)
+
+
+def _imu_config_from_array(vals: np.ndarray, path: Path) -> ImuConfig:
+    n = len(_IMU_CONFIG_LAYOUT)
+    if vals.shape not in ((n,), (n - 1,)):
+        raise DataError(path, "imu_config has the wrong length")
+    named = dict(zip(_IMU_CONFIG_LAYOUT, vals.tolist(), strict=False))  # old files: no rate_hz
+    try:
+        noise = ImuNoise(**{k: named[k] for k in _IMU_CONFIG_NOISE + ("rate_hz",) if k in named})
+    except ConfigError as exc:
+        raise DataError(path, f"bad imu_config ({exc})") from None
+    return ImuConfig(noise=noise, bias_prior_sigma_acc=named["bias_prior_sigma_acc"],
+                     bias_prior_sigma_gyro=named["bias_prior_sigma_gyro"])
 
 
 @dataclass
@@ -174,7 +198,7 @@ def save_window(window: Window, path: str | Path) -> None:
     window.validate(path)
     arrays: dict[str, np.ndarray] = {name: getattr(window, name) for name in _FLOAT_FIELDS}
     arrays["format_version"] = np.array(FORMAT_VERSION)
-    arrays["imu_config"] = np.array([getattr(window.imu, f.name) for f in fields(ImuConfig)])
+    arrays["imu_config"] = _imu_config_array(window.imu)
     if window.prior is not None:
         for f in fields(MarginalPrior):
             arrays[f"prior_{f.name}"] = getattr(window.prior, f.name)
@@ -209,11 +233,7 @@ def load_window(path: str | Path) -> Window:
             kw[name] = arr.astype(bool)
         else:
             kw[name] = arr.astype(np.float64)
-    cfg_vals = data["imu_config"]
-    cfg_fields = fields(ImuConfig)
-    if cfg_vals.shape != (len(cfg_fields),):
-        raise DataError(path, "imu_config has the wrong length")
-    imu = ImuConfig(**{f.name: float(v) for f, v in zip(cfg_fields, cfg_vals, strict=True)})
+    imu = _imu_config_from_array(data["imu_config"], path)
     prior = None
     if "prior_A" in data:
         try:

@@ -8,7 +8,7 @@ import numpy as np
 import yaml
 
 from avio.data.types import GroundTruth, ImuNoise, ImuSamples
-from avio.errors import CalibrationError, DataError, GroundTruthError, TimestampError
+from avio.errors import CalibrationError, ConfigError, DataError, GroundTruthError, TimestampError
 from avio.geometry.so3_np import quat_wxyz_to_matrix
 
 
@@ -134,6 +134,8 @@ def read_imu_noise(path: str | Path) -> ImuNoise:
         rate = float(data.get("rate_hz", 200.0))
     except (TypeError, ValueError) as exc:
         raise CalibrationError(path, f"non-numeric noise parameter ({exc})") from None
-    if any(v <= 0 for v in vals):
-        raise CalibrationError(path, "noise parameters must be positive")
-    return ImuNoise(*vals, rate_hz=rate)
+    try:
+        return ImuNoise(gyro_noise_density=vals[0], gyro_random_walk=vals[1],
+                        acc_noise_density=vals[2], acc_random_walk=vals[3], rate_hz=rate)
+    except ConfigError as exc:  # a bad value in the file: name the file
+        raise CalibrationError(path, str(exc)) from None

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+from avio.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -28,15 +31,47 @@ class ImuSamples:
         return ImuSamples(self.t_ns[start:stop], self.gyro[start:stop], self.acc[start:stop])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ImuNoise:
-    """Continuous-time IMU noise model of the ASL ``imu0/sensor.yaml``."""
+    """Continuous-time IMU noise model (units of the ASL ``imu0/sensor.yaml``) and gravity.
 
-    gyro_noise_density: float  # rad/s/sqrt(Hz)
-    gyro_random_walk: float  # rad/s^2/sqrt(Hz)
-    acc_noise_density: float  # m/s^2/sqrt(Hz)
-    acc_random_walk: float  # m/s^3/sqrt(Hz)
+    The one record of IMU noise: the readers return it, the synthetic generator draws from it,
+    the torch and GTSAM preintegrations (``avio.imu.params``) and the back-end window read it.
+    Keyword-only, so that no positional order can swap the gyroscope and accelerometer values.
+    The defaults are EuRoC-like (its ADIS16448's sensor.yaml, rounded). Densities are
+    continuous-time: the discrete covariance of one sample held over ``dt`` is
+    ``density**2 / dt``. ``integration_sigma`` is the position random walk GTSAM adds to absorb
+    the zero-order hold; the default 1e-4 gives GTSAM's customary ``integrationCovariance =
+    1e-8 I``. Gravity is a magnitude: the world frame is z up, so the gravity vector is
+    (0, 0, -gravity). Invalid values raise ``ConfigError`` (readers re-raise it naming the file).
+    """
+
+    acc_noise_density: float = 2.0e-3  # m/s^2/sqrt(Hz)
+    gyro_noise_density: float = 1.7e-4  # rad/s/sqrt(Hz)
+    acc_random_walk: float = 3.0e-3  # m/s^3/sqrt(Hz)
+    gyro_random_walk: float = 1.9e-5  # rad/s^2/sqrt(Hz)
+    integration_sigma: float = 1e-4  # m/s/sqrt(Hz) -> integrationCovariance = 1e-8 I
+    gravity: float = 9.81  # m/s^2, magnitude along -z of the world
     rate_hz: float = 200.0
+
+    def __post_init__(self) -> None:
+        positive = ("acc_noise_density", "gyro_noise_density", "acc_random_walk",
+                    "gyro_random_walk", "gravity", "rate_hz")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"ImuNoise.{f.name} must be a number, got {value!r}") from None
+            if not math.isfinite(number) or (number <= 0 if f.name in positive else number < 0):
+                bound = "> 0" if f.name in positive else ">= 0"
+                raise ConfigError(f"ImuNoise.{f.name} must be finite and {bound}, got {value}")
+            object.__setattr__(self, f.name, number)
+
+    @property
+    def gravity_vector(self) -> np.ndarray:
+        """Gravity in the world frame (z up), (0, 0, -gravity), as a float64 (3,) array."""
+        return np.array([0.0, 0.0, -self.gravity], dtype=np.float64)
 
 
 @dataclass(frozen=True)

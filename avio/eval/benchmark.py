@@ -18,10 +18,10 @@ import torch
 from avio.backend.problem import SolveConfig
 from avio.data import open_sequence
 from avio.data.synthetic import generate_sequence
+from avio.data.types import ImuNoise
 from avio.eval.imu_bias import time_preintegration
 from avio.eval.solver_compare import compare_window
 from avio.eval.synthetic_windows import PRESETS, make_synthetic_window
-from avio.imu.params import ImuParams
 from avio.learning.bias_net import BiasNet
 from avio.learning.frontend_net import FrontendNet
 from avio.learning.frontend_net import preset as frontend_preset
@@ -50,7 +50,8 @@ def bench_render(seconds: float = 5.0, width: int = 752, height: int = 480) -> d
 
 def bench_preintegration(repeats: int = 20) -> dict:
     """Forward + backward preintegration of 10 intervals x 10 samples (float32)."""
-    params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
+    params = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                      gyro_random_walk=2e-5)
     ms = [time_preintegration(params, repeats=1) * 1e3 for _ in range(repeats)]
     return {"fwd_bwd_ms_median": statistics.median(ms), "intervals": 10, "samples": 10}
 
@@ -58,7 +59,8 @@ def bench_preintegration(repeats: int = 20) -> dict:
 def bench_bias_step(repeats: int = 20) -> dict:
     """One online step of the bias GRU (predict, preintegrate, IMU loss, Adam) on 1 interval."""
     torch.manual_seed(0)
-    params = ImuParams(2e-3, 1.7e-4, 3e-3, 2e-5)
+    params = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
+                      gyro_random_walk=2e-5)
     learner = OnlineBiasLearner(BiasNet(), params)
     n = 20
     acc = torch.randn(1, n, 3) * 0.3 + torch.tensor([0.0, 0.0, 9.81])

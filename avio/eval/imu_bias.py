@@ -25,10 +25,10 @@ from scipy.signal import savgol_filter
 
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
 from avio.data.imu_interp import imu_between
-from avio.data.types import GroundTruth, ImuSamples
+from avio.data.types import GroundTruth, ImuNoise, ImuSamples
 from avio.errors import EvaluationError
+from avio.factors.imu import pim_from_samples
 from avio.geometry import so3
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import Preintegration, intervals_from_samples, preintegrate
 from avio.imu.residuals import imu_residual, residual_covariance
 from avio.learning.bias_net import BiasNet, BiasNormalization
@@ -113,7 +113,7 @@ def gt_glitch_times(gt: GroundTruth, max_accel: float = 50.0) -> np.ndarray:
 
 def preintegrate_keyframes(
     kf: KeyframeStates, bias_acc: np.ndarray | torch.Tensor, bias_gyro: np.ndarray | torch.Tensor,
-    params: ImuParams, dtype: torch.dtype = torch.float64,
+    params: ImuNoise, dtype: torch.dtype = torch.float64,
 ) -> Preintegration:
     """All intervals preintegrated at once, at per-interval biases (K-1, 3)."""
     acc, gyro, dt, mask = intervals_from_samples(kf.intervals, dtype=dtype)
@@ -123,11 +123,11 @@ def preintegrate_keyframes(
 
 
 def residuals_at(
-    kf: KeyframeStates, bias_acc: np.ndarray, bias_gyro: np.ndarray, params: ImuParams
+    kf: KeyframeStates, bias_acc: np.ndarray, bias_gyro: np.ndarray, params: ImuNoise
 ) -> torch.Tensor:
     """(K-1, 9) residuals [rot, pos, vel] of every interval preintegrated at the given biases."""
     pre = preintegrate_keyframes(kf, bias_acc, bias_gyro, params)
-    return imu_residual(*kf.pairs(), pre, pre.bias_acc, pre.bias_gyro, params.gravity)
+    return imu_residual(*kf.pairs(), pre, pre.bias_acc, pre.bias_gyro, params.gravity_vector)
 
 
 def rms(residuals: torch.Tensor, valid: np.ndarray | None = None) -> dict[str, float]:
@@ -143,7 +143,7 @@ def rms(residuals: torch.Tensor, valid: np.ndarray | None = None) -> dict[str, f
 
 
 def constant_bias_fit(
-    kf: KeyframeStates, params: ImuParams, first_s: float = 10.0, iterations: int = 3
+    kf: KeyframeStates, params: ImuNoise, first_s: float = 10.0, iterations: int = 3
 ) -> tuple[np.ndarray, np.ndarray]:
     """One constant bias from the first ``first_s`` seconds: Gauss-Newton on whitened residuals.
 
@@ -165,7 +165,7 @@ def constant_bias_fit(
 
         def whitened(x: torch.Tensor, pre=pre, L=L) -> torch.Tensor:  # noqa: ANN001
             r = imu_residual(*pairs, pre, x[:3].expand(len(sub), 3), x[3:].expand(len(sub), 3),
-                             params.gravity)
+                             params.gravity_vector)
             return torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0].reshape(-1)
 
         r0 = whitened(b)
@@ -190,7 +190,7 @@ class _PairStates(KeyframeStates):
 
 
 def max_abs_diff_vs_gtsam(
-    kf: KeyframeStates, params: ImuParams, n_intervals: int = 20, seed: int = 0
+    kf: KeyframeStates, params: ImuNoise, n_intervals: int = 20, seed: int = 0
 ) -> dict[str, float]:
     """Largest differences torch vs ``gtsam.PreintegratedImuMeasurements`` on real intervals.
 
@@ -212,10 +212,7 @@ def max_abs_diff_vs_gtsam(
     pre = preintegrate(acc, gyro, dt, torch.tensor(ba), torch.tensor(bg), params, mask=mask)
     out = {"rot": 0.0, "pos": 0.0, "vel": 0.0, "H_bias": 0.0, "cov_rel": 0.0}
     for i, s in enumerate(samples):
-        pim = gtsam.PreintegratedImuMeasurements(params.to_gtsam(),
-                                                 gtsam.imuBias.ConstantBias(ba[i], bg[i]))
-        for k in range(len(s) - 1):
-            pim.integrateMeasurement(s.acc[k], s.gyro[k], (s.t_ns[k + 1] - s.t_ns[k]) * 1e-9)
+        pim = pim_from_samples(s, ba[i], bg[i], params)
         out["rot"] = max(out["rot"], float(np.abs(pre.dR[i].numpy()
                                                   - pim.deltaRij().matrix()).max()))
         out["pos"] = max(out["pos"], float(np.abs(pre.dp[i].numpy() - pim.deltaPij()).max()))
@@ -247,7 +244,7 @@ def _gtsam_bias_jacobians(pim: gtsam.PreintegratedImuMeasurements) -> np.ndarray
 
 
 def time_preintegration(
-    params: ImuParams, n_intervals: int = 10, n_samples: int = 10, repeats: int = 20,
+    params: ImuNoise, n_intervals: int = 10, n_samples: int = 10, repeats: int = 20,
     dtype: torch.dtype = torch.float32,
 ) -> float:
     """Median seconds of one forward + backward preintegration of a window (sum of outputs)."""
@@ -281,7 +278,7 @@ def evaluate_bias_models(
     seq_dir = Path(seq_dir)
     mav = seq_dir / "mav0"
     imu = read_imu_csv(mav / "imu0" / "data.csv")
-    params = ImuParams.from_noise(read_imu_noise(mav / "imu0" / "sensor.yaml"))
+    params = read_imu_noise(mav / "imu0" / "sensor.yaml")
     gt = read_groundtruth(mav / "state_groundtruth_estimate0" / "data.csv")
     kf = keyframe_states(gt, imu, interval_s=interval_s, duration_s=duration_s)
     z = np.zeros(3)

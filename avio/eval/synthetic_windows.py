@@ -115,10 +115,10 @@ def make_synthetic_window(
     n_per = int(round(frame_spacing_s * IMU_RATE_HZ))
     dt = frame_spacing_s / n_per
     ts = t_kf[:-1, None] + dt * (np.arange(n_per)[None, :] + 0.5)
-    acc = traj.specific_force(ts.ravel(), imu.gravity).reshape(K - 1, n_per, 3) + ba_true
+    acc = traj.specific_force(ts.ravel(), imu.noise.gravity).reshape(K - 1, n_per, 3) + ba_true
     gyro = traj.gyro(ts.ravel()).reshape(K - 1, n_per, 3) + bg_true
-    acc += rng.normal(0, imu.acc_noise_density / np.sqrt(dt), acc.shape)
-    gyro += rng.normal(0, imu.gyro_noise_density / np.sqrt(dt), gyro.shape)
+    acc += rng.normal(0, imu.noise.acc_noise_density / np.sqrt(dt), acc.shape)
+    gyro += rng.normal(0, imu.noise.gyro_noise_density / np.sqrt(dt), gyro.shape)
 
     return window_from_states(
         rng, p, np.round(t_kf * 1e9).astype(np.int64), R_gt, t_gt, v_gt, acc, gyro,
@@ -222,9 +222,7 @@ def windows_from_sequence(
     imu_samples = read_imu_csv(mav0 / "imu0" / "data.csv")
     noise_path = find_imu_noise(mav0, calib_path)
     noise = read_imu_noise(noise_path) if noise_path is not None else None
-    imu_cfg = ImuConfig() if noise is None else ImuConfig(
-        acc_noise_density=noise.acc_noise_density, gyro_noise_density=noise.gyro_noise_density,
-        acc_random_walk=noise.acc_random_walk, gyro_random_walk=noise.gyro_random_walk)
+    imu_cfg = ImuConfig() if noise is None else ImuConfig(noise=noise)
     cam_csv = mav0 / "cam0" / "data.csv"
     cam_t = np.loadtxt(cam_csv, delimiter=",", comments="#", usecols=0, dtype=np.int64, ndmin=1)
     lo = max(gt.t_ns[0], imu_samples.t_ns[0])

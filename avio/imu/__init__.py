@@ -1,6 +1,6 @@
 """Differentiable IMU preintegration matching GTSAM, its residuals and the IMU loss."""
 
-from avio.imu.params import ImuParams
+from avio.imu.params import combined_preintegration_params, preintegration_params
 from avio.imu.preintegration import (
     Preintegration,
     intervals_from_samples,
@@ -17,7 +17,7 @@ from avio.imu.residuals import (
 )
 
 __all__ = [
-    "ImuParams", "Preintegration", "intervals_from_samples", "merge_samples", "preintegrate",
+    "Preintegration", "intervals_from_samples", "merge_samples", "preintegrate",
     "preintegrate_samples", "imu_loss", "imu_loss_terms", "imu_residual", "residual_covariance",
-    "combined_residual_covariance",
+    "combined_residual_covariance", "preintegration_params", "combined_preintegration_params",
 ]

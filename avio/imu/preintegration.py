@@ -25,9 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.geometry import so3
-from avio.imu.params import ImuParams
 
 SCHEMES = ("tangent", "product")
 _SMALL_D = 1e-2  # below this angle the derivative coefficients of Jr use Taylor series
@@ -191,7 +190,7 @@ def preintegrate(
     dt: torch.Tensor,
     bias_acc: torch.Tensor,
     bias_gyro: torch.Tensor,
-    params: ImuParams,
+    params: ImuNoise,
     mask: torch.Tensor | None = None,
     scheme: str = "tangent",
     combined: bool = False,
@@ -374,7 +373,7 @@ def preintegrate_samples(
     samples: Sequence[ImuSamples],
     bias_acc: torch.Tensor,
     bias_gyro: torch.Tensor,
-    params: ImuParams,
+    params: ImuNoise,
     scheme: str = "tangent",
 ) -> Preintegration:
     """``preintegrate`` over a list of intervals cut by ``imu_between`` (biases (B, 3))."""

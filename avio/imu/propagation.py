@@ -13,9 +13,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate_samples
 
 
@@ -33,7 +32,7 @@ def propagate(
     samples: ImuSamples,
     bias_acc: np.ndarray,
     bias_gyro: np.ndarray,
-    params: ImuParams,
+    params: ImuNoise,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """State (R (3,3), p (3,), v (3,)) at the last time of ``samples`` from the state at its first.
 
@@ -65,5 +64,5 @@ def propagate(
     dR = pre.dR[0].numpy()
     dp = pre.dp[0].numpy()
     dv = pre.dv[0].numpy()
-    g = params.gravity_np
+    g = params.gravity_vector
     return R @ dR, p + v * T + 0.5 * g * T * T + R @ dp, v + g * T + R @ dv

@@ -1,11 +1,11 @@
 """IMU residuals (paper Eq. 8-10) with GTSAM's ImuFactor error, and the IMU loss (Eq. 15-18).
 
 ``imu_residual`` equals ``gtsam.ImuFactor(...).evaluateError`` (= ``unwhitenedError``) for the
-parameters of ``ImuParams.to_gtsam()``, which pin the component-wise NavState chart: with the
-prediction ``R = R_i dR(b)``, ``p = p_i + v_i T + g T^2/2 + R_i dp(b)``, ``v = v_i + g T +
-R_i dv(b)`` the error is ``[Log(R_j^T R), R_j^T (p - p_j), R_j^T (v - v_j)]``, order
-[rot, pos, vel]. The paper's Eq. 8-10 (frame i, measured minus preintegrated) have the same
-norms; Eq. 10 is exactly the negated rotation row. Its whitening is ``residual_covariance``
+parameters of ``avio.imu.params.preintegration_params``, which pin the component-wise NavState
+chart: with the prediction ``R = R_i dR(b)``, ``p = p_i + v_i T + g T^2/2 + R_i dp(b)``,
+``v = v_i + g T + R_i dv(b)`` the error is ``[Log(R_j^T R), R_j^T (p - p_j), R_j^T (v - v_j)]``,
+order [rot, pos, vel]. The paper's Eq. 8-10 (frame i, measured minus preintegrated) have the
+same norms; Eq. 10 is exactly the negated rotation row. Its whitening is ``residual_covariance``
 (GTSAM's ``residualCovariance``, the factor's noise model).
 """
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 from tqdm import tqdm
 
-from avio.imu.params import ImuParams
+from avio.data.types import ImuNoise
 from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet
@@ -31,7 +31,7 @@ class OnlineStep:
 class OnlineBiasLearner:
     """Adam on the bias network, one step per interval batch (lr 1e-4 as in the paper)."""
 
-    def __init__(self, net: BiasNet, params: ImuParams, lr: float = 1e-4,
+    def __init__(self, net: BiasNet, params: ImuNoise, lr: float = 1e-4,
                  dtype: torch.dtype = torch.float32) -> None:
         self.net = net
         self.params = params
@@ -52,7 +52,7 @@ class OnlineBiasLearner:
         ba, bg = self.net(acc.to(d), gyro.to(d), mask, prev_bias_acc.to(d), prev_bias_gyro.to(d))
         pred = (ba.detach().clone(), bg.detach().clone())
         pre = preintegrate(acc.to(d), gyro.to(d), dt.to(d), ba, bg, self.params, mask=mask)
-        loss = imu_loss(*(s.to(d) for s in states), pre, self.params.gravity)
+        loss = imu_loss(*(s.to(d) for s in states), pre, self.params.gravity_vector)
         if learn:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -31,10 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
 from avio.geometry.so3_np import so3_log, so3_right_jacobian
-from avio.imu.params import ImuParams
 from avio.imu.preintegration import preintegrate_samples
 from avio.vio.static_init import rotation_from_up
 
@@ -74,7 +73,7 @@ class AlignmentResult:
         return np.asarray(inv_depth, dtype=np.float64) / self.scale
 
 
-def _preintegrate(imu: list[ImuSamples], ba: np.ndarray, bg: np.ndarray, params: ImuParams
+def _preintegrate(imu: list[ImuSamples], ba: np.ndarray, bg: np.ndarray, params: ImuNoise
                   ) -> tuple[np.ndarray, ...]:
     """(T, dR, dp, dv, right-perturbation Jacobian of dR in bg) of every interval, numpy."""
     B = len(imu)
@@ -85,7 +84,7 @@ def _preintegrate(imu: list[ImuSamples], ba: np.ndarray, bg: np.ndarray, params:
     return pre.dt.numpy(), pre.dR.numpy(), pre.dp.numpy(), pre.dv.numpy(), J
 
 
-def _solve_gyro_bias(R: np.ndarray, imu: list[ImuSamples], ba: np.ndarray, params: ImuParams
+def _solve_gyro_bias(R: np.ndarray, imu: list[ImuSamples], ba: np.ndarray, params: ImuNoise
                      ) -> tuple[np.ndarray, float, tuple[np.ndarray, ...]]:
     """Gyro bias from the visual relative rotations: (bias, RMS rotation angle residual, the
     preintegration at that bias). Gauss-Newton, re-preintegrating at each new bias; stops once
@@ -205,7 +204,7 @@ def align_visual_inertial(
     p_wb_vis: np.ndarray,
     T_bc: np.ndarray,
     imu: list[ImuSamples],
-    params: ImuParams,
+    params: ImuNoise,
     bias_acc: np.ndarray | None = None,
     min_scale: float = 1e-3,
     max_gravity_error: float = 0.1,
@@ -236,7 +235,7 @@ def align_visual_inertial(
                         ("max_rotation_residual", max_rotation_residual)):
         if not (np.isfinite(value) and value > 0):
             raise ConfigError(f"{name} must be positive and finite, got {value}")
-    g_mag = float(np.linalg.norm(params.gravity_np))
+    g_mag = params.gravity
     N = t.shape[0]
     nan3 = np.full(3, np.nan)
 

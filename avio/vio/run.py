@@ -8,12 +8,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from avio.backend.problem import imu_params
-from avio.backend.window import ImuConfig
 from avio.data.sequence import Sequence
+from avio.data.types import ImuNoise
 from avio.errors import ConfigError
 from avio.frontend.edges import Frontend
-from avio.imu.params import ImuParams
 from avio.learning.bias_net import BiasNet
 from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
@@ -87,12 +85,10 @@ def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | No
     return _track(seq, vo, max_frames, progress, with_imu=False)
 
 
-def imu_params_of(seq: Sequence) -> ImuParams:
-    """The IMU noise of the sequence's ``sensor.yaml`` (the window's defaults when it has
+def imu_params_of(seq: Sequence) -> ImuNoise:
+    """The IMU noise of the sequence's ``sensor.yaml`` (the EuRoC-like defaults when it has
     none)."""
-    if seq.imu_noise is None:
-        return imu_params(ImuConfig())
-    return ImuParams.from_noise(seq.imu_noise)
+    return seq.imu_noise if seq.imu_noise is not None else ImuNoise()
 
 
 def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | None = None,

@@ -39,11 +39,10 @@ from avio.backend.marginalization import marginalize_oldest
 from avio.backend.problem import SolveConfig
 from avio.backend.torch_ba import TorchWindow, window_gauss_newton
 from avio.backend.window import ImuConfig, MarginalPrior, Window
-from avio.data.types import ImuSamples
+from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import AvioError, ConfigError
 from avio.frontend.edges import Frontend
 from avio.geometry.projection import reproject
-from avio.imu.params import ImuParams
 from avio.imu.propagation import propagate
 from avio.learning.bias_net import BiasNet
 from avio.vio.alignment import AlignmentResult, align_visual_inertial
@@ -149,7 +148,7 @@ class VisualInertialOdometry(VisualOdometry):
     """Feeds undistorted frames and their IMU through the front end and the VIBA window."""
 
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
-                 image_size: tuple[int, int], imu_params: ImuParams,
+                 image_size: tuple[int, int], imu_params: ImuNoise,
                  config: VioConfig | None = None, bias_net: BiasNet | None = None,
                  record_edges: bool = False) -> None:
         self.vcfg = config or VioConfig()
@@ -157,12 +156,7 @@ class VisualInertialOdometry(VisualOdometry):
                          record_edges=record_edges)
         self.params = imu_params
         self.imu_cfg = ImuConfig(
-            acc_noise_density=imu_params.acc_noise_density,
-            gyro_noise_density=imu_params.gyro_noise_density,
-            acc_random_walk=imu_params.acc_random_walk,
-            gyro_random_walk=imu_params.gyro_random_walk,
-            integration_sigma=imu_params.integration_sigma,
-            gravity=float(-imu_params.gravity[2]),
+            noise=imu_params,
             bias_prior_sigma_acc=self.vcfg.bias_prior_sigma_acc,
             bias_prior_sigma_gyro=self.vcfg.bias_prior_sigma_gyro)
         self.solve_cfg = SolveConfig(
@@ -475,7 +469,7 @@ class VisualInertialOdometry(VisualOdometry):
         elapsed = (t_ns - self._first_t_ns) * 1e-9
         if self.init_attempts == [] and not self.initialized and elapsed >= cfg.static_window_s:
             samples = self.imu.since(self._first_id, frame_id)
-            st = static_initialize(samples, gravity=float(-self.params.gravity[2]))
+            st = static_initialize(samples, gravity=self.params.gravity)
             self.init_attempts.append({"kind": "static", "frame": frame_id, "t_s": elapsed,
                                        "ok": st is not None,
                                        "reason": "" if st is not None else "IMU not still"})

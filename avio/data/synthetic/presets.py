@@ -71,7 +71,9 @@ PRESETS: dict[str, Preset] = {
             jitter_amp=0.003, jitter_freq_hz=(1.0, 3.0),
         ),
         # ADIS16448 (EuRoC imu0/sensor.yaml)
-        SensorPreset(ImuNoise(1.6968e-04, 1.9393e-05, 2.0e-3, 3.0e-3, IMU_RATE_HZ), 0.02, 0.08),
+        SensorPreset(ImuNoise(gyro_noise_density=1.6968e-04, gyro_random_walk=1.9393e-05,
+                              acc_noise_density=2.0e-3, acc_random_walk=3.0e-3,
+                              rate_hz=IMU_RATE_HZ), 0.02, 0.08),
         "room",
     ),
     "tumvi_like": Preset(
@@ -83,7 +85,9 @@ PRESETS: dict[str, Preset] = {
             jitter_amp=0.005, jitter_freq_hz=(1.0, 2.5),
         ),
         # BMI160 (TUM-VI calibration)
-        SensorPreset(ImuNoise(1.6e-4, 2.2e-5, 2.8e-3, 8.6e-4, IMU_RATE_HZ), 0.005, 0.05),
+        SensorPreset(ImuNoise(gyro_noise_density=1.6e-4, gyro_random_walk=2.2e-5,
+                              acc_noise_density=2.8e-3, acc_random_walk=8.6e-4,
+                              rate_hz=IMU_RATE_HZ), 0.005, 0.05),
         "room",
     ),
 }
