@@ -54,5 +54,18 @@ class ConfigError(AvioError):
     """Invalid configuration or command-line combination."""
 
 
+class ArgumentError(AvioError, ValueError):
+    """A function called with arguments that do not fit together (shapes, ranges, order): the
+    calling code's mistake rather than bad user data. A ValueError too, as Python callers
+    expect of a bad argument."""
+
+
 class SamplingError(AvioError):
     """Too few usable samples in one example (patch centres, edges): a trainer draws another."""
+
+
+def require(ok: bool, problem: str) -> None:
+    """Raise ConfigError(problem) unless ``ok`` (NaN comparisons are False, so NaN fails): the
+    one-line check of a config dataclass's ``__post_init__``."""
+    if not ok:
+        raise ConfigError(problem)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import json
 import math
@@ -10,7 +11,6 @@ from pathlib import Path
 from typing import Literal
 
 import pytest
-import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -267,10 +267,11 @@ def test_every_shipped_config_loads_and_says_what_it_reproduces(path: Path) -> N
         from avio.vio.visual_inertial import VioConfig
 
         load_config(path, VioConfig)
-    elif rel.name.startswith("odometry_"):  # eval_odometry.py's --config is not wired yet
-        data = yaml.safe_load(text)
-        config_from_dict(data["tracking"], VoConfig, str(rel))
-        assert data["data"] and data["frontend"] and data["seeds"]
+    elif rel.name.startswith("odometry_"):
+        from avio.commands.eval_odometry import OdometryEvalConfig
+
+        cfg = load_config(path, OdometryEvalConfig)
+        assert all(not Path(d).is_absolute() for d in cfg.data)
     else:
         pytest.fail(f"no test knows {rel}")
 
@@ -318,6 +319,19 @@ def test_scripts_take_a_config_and_flags_override_it() -> None:
                                         str(REPO / "configs/synthetic/default_sequence.yaml"),
                                         "--out", "o", "--seconds", "1", "--width", "64"])
     assert (syn.out, syn.seconds, syn.knobs.width, syn.knobs.height) == ("o", 1.0, 64, 480)
+    from avio.commands import eval_odometry
+
+    p = eval_odometry.build_parser()
+    a, given = eval_odometry.parse_given(p, [
+        "--config", str(REPO / "configs/eval/odometry_learned.yaml"), "--seeds", "3",
+        "--patches", "32", "--mode", "vio"])
+    od = eval_odometry.config_from_args(p, a, given)
+    assert od.seeds == (3,) and od.tracking.patches_per_frame == 32 and od.mode == "vio"
+    assert len(od.data) == 9 and od.frontend == ("learned",) and od.threads == 2
+    a, given = eval_odometry.parse_given(p, ["--data", "d", "--edge-frame-radius", "3"])
+    plain = eval_odometry.config_from_args(p, a, given)
+    assert plain.frontend == ("learned", "klt") and plain.tracking.edge_frame_radius == 3
+    assert plain.tracking == dataclasses.replace(VoConfig(), edge_frame_radius=3)
     with pytest.raises(ConfigError, match="^command line: steps must be >= 1, got 0$"):
         pretrain.parse_args(["--data", "d", "--out", "o", "--steps", "0"])
 

@@ -12,12 +12,13 @@ import pytest
 import torch
 from helpers.plane import write_plane_sequence
 
+from avio.errors import ArgumentError, ConfigError
 from avio.eval.frontend import EvalProtocol, evaluate
 from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
 from avio.learning.checkpoint import default_weights_path, export_weights
 from avio.learning.flow_data import find_sequences
-from avio.learning.frontend_net import FrontendConfig, FrontendNet
+from avio.learning.frontend_net import FrameFeatures, FrontendConfig, FrontendNet
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = FrontendConfig("tiny", 64, 48, 8, 16, 24, 32, 4, 100)
@@ -38,7 +39,7 @@ def test_zero_flow_net_returns_the_start_at_full_resolution() -> None:
     edges = fe.predict(patches, torch.arange(5), torch.full((5,), 11), init)
     torch.testing.assert_close(edges.target_uv, init)  # zero-initialised flow head
     assert bool(((edges.confidence > 0) & (edges.confidence < 1)).all())
-    with pytest.raises(ValueError, match="differs"):
+    with pytest.raises(ArgumentError, match="differs"):
         fe.add_frame(12, np.zeros((48, 64), np.uint8))
     fe.remove_frame(11)
     with pytest.raises(KeyError):
@@ -126,10 +127,55 @@ def test_working_size_and_delta_scale(image_hw: tuple[int, int], max_size: tuple
 def test_new_image_size_once_all_frames_left() -> None:
     fe = LearnedFrontend(net=FrontendNet(TINY))
     fe.add_frame(0, np.zeros((96, 128), np.uint8))
-    with pytest.raises(ValueError, match="differs"):
+    with pytest.raises(ArgumentError, match="differs"):
         fe.add_frame(1, np.zeros((24, 32), np.uint8))
     fe.remove_frame(0)
     fe.add_frame(1, np.zeros((24, 32), np.uint8))  # e.g. the next sequence of an evaluation
     assert (fe.image_size, fe.input_size) == ((32, 24), (32, 24))
-    with pytest.raises(ValueError, match="too small"):
+    with pytest.raises(ConfigError, match="too small"):
         LearnedFrontend(net=FrontendNet(TINY), max_input_size=(8, 8))
+
+
+def test_feature_slots_and_patch_cache_give_the_stacked_result() -> None:
+    """Frames stored in reused slots (out of time order) and patch features reused from the
+    previous call predict exactly what the network gives on the time-ordered stack."""
+    torch.manual_seed(0)
+    fe = LearnedFrontend()
+    rng = np.random.default_rng(0)
+    for k in range(12):
+        fe.add_frame(k, (rng.random((240, 376)) * 255).astype(np.uint8))
+    for k in range(3):
+        fe.remove_frame(k)
+    for k in range(12, 15):
+        fe.add_frame(k, (rng.random((240, 376)) * 255).astype(np.uint8))
+    ids = sorted(fe.store.slot)
+    assert [fe.store.slot[i] for i in ids] != sorted(fe.store.slot[i] for i in ids)
+    n_p = 60
+    pf = torch.tensor(ids).repeat_interleave(n_p // len(ids) + 1)[:n_p]
+    uv = torch.rand(n_p, 2) * torch.tensor([350.0, 220.0]) + 10
+    patches = PatchSet(pf, uv.double(), torch.ones(n_p, dtype=torch.float64))
+    ep, ed = torch.arange(n_p).repeat_interleave(len(ids)), torch.tensor(ids).repeat(n_p)
+    keep = pf[ep] != ed
+    ep, ed = ep[keep], ed[keep]
+    init = (uv[ep] + torch.randn(len(ep), 2)).double()
+    first = fe.predict(patches, ep, ed, init, iterations=2)
+    again = fe.predict(patches, ep, ed, init, iterations=2)  # patch features from the cache
+    local = {f: k for k, f in enumerate(ids)}
+    lp = torch.tensor([local[int(i)] for i in pf])
+    ld = torch.tensor([local[int(i)] for i in ed])
+    st, s = fe.store, fe._scale()
+    feats = FrameFeatures([torch.stack([lv[st.slot[i]] for i in ids]) for lv in st.pyramid],
+                          torch.stack([st.context[st.slot[i]] for i in ids]))
+    with torch.no_grad():
+        g, c = fe.net.patch_features(feats, lp, uv.float() * s)
+        coords = init.float() * s
+        for _ in range(2):
+            delta, conf = fe.net.predict(feats, g, c, lp, ep, ld, coords)
+            coords = coords + delta
+    assert torch.equal(first.target_uv, (coords / s).double())
+    assert torch.equal(again.target_uv, first.target_uv)
+    assert torch.equal(again.confidence, first.confidence)
+    for k in range(15, 40):  # more frames than slots: the store grows, old frames stay put
+        fe.add_frame(k, np.zeros((240, 376), np.uint8))
+    assert fe.store.capacity >= 37 and torch.equal(fe.store.pyramid[0][st.slot[3]],
+                                                    feats.pyramid[0][0])

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from avio.data.types import ImuNoise, ImuSamples
-from avio.errors import WeightsError
+from avio.errors import ConfigError, WeightsError
 from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet, BiasNormalization
@@ -115,5 +115,5 @@ def test_save_load_round_trip_and_errors(tmp_path) -> None:
     path.write_bytes(b"garbage")
     with pytest.raises(WeightsError, match="safetensors"):
         BiasNet.load(path)
-    with pytest.raises(ValueError, match="positive"):
+    with pytest.raises(ConfigError, match="positive"):
         BiasNormalization(acc_std=(1.0, 0.0, 1.0))

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
+from avio.errors import ArgumentError
 from avio.geometry import se3, so3
 from avio.imu.preintegration import Preintegration
 from avio.imu.residuals import residual_covariance
@@ -60,7 +61,7 @@ def _imu_error_and_jacobian(R_i, p_i, v_i, R_j, p_j, v_j, ba_i, bg_i, pre: Prein
     dbg = (bg_i - pre.bias_gyro)[..., None]
     theta_c = pre.theta + (pre.J_R_bg @ dbg)[..., 0]
     if pre.scheme != "tangent":
-        raise ValueError("the GTSAM-equal Jacobians are those of the tangent preintegration")
+        raise ArgumentError("the GTSAM-equal Jacobians are those of the tangent preintegration")
     dR = so3.exp(theta_c)
     dp = pre.dp + (pre.J_p_ba @ dba + pre.J_p_bg @ dbg)[..., 0]
     dv = pre.dv + (pre.J_v_ba @ dba + pre.J_v_bg @ dbg)[..., 0]

@@ -15,6 +15,7 @@ import warnings
 import torch
 
 from avio.backend.visual_terms import NormalEquations
+from avio.errors import ArgumentError
 
 
 def schur_solve(ne: NormalEquations, free: torch.Tensor, damping: float
@@ -24,7 +25,7 @@ def schur_solve(ne: NormalEquations, free: torch.Tensor, damping: float
     Returns dx (n,) and dd (P,). Depths seen by no valid edge (H_dd == 0, no damping) get dd = 0.
     """
     if damping < 0:
-        raise ValueError(f"damping must be >= 0, got {damping}")
+        raise ArgumentError(f"damping must be >= 0, got {damping}")
     idx = free.nonzero()[:, 0]
     n_free = idx.numel()
     Hdd = ne.H_dd + damping

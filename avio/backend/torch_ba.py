@@ -37,7 +37,7 @@ from avio.backend.visual_terms import (
     visual_normal_equations,
 )
 from avio.backend.window import ImuConfig, MarginalPrior, Window
-from avio.errors import ConfigError
+from avio.errors import ArgumentError, ConfigError
 from avio.factors.keys import B, V, X
 from avio.geometry import se3
 from avio.geometry.projection import MARGIN_PX, MIN_DEPTH
@@ -61,13 +61,13 @@ def _check_visual_inputs(R_wb: torch.Tensor, t_wb: torch.Tensor, inv_depth: torc
     ]
     for ok, msg in checks:
         if not ok:
-            raise ValueError(msg)
+            raise ArgumentError(msg)
     if E and (int(edge_patch.min()) < 0 or int(edge_patch.max()) >= P):
-        raise ValueError("edge_patch index out of range")
+        raise ArgumentError("edge_patch index out of range")
     if E and (int(edge_dst.min()) < 0 or int(edge_dst.max()) >= F):
-        raise ValueError("edge_dst index out of range")
+        raise ArgumentError("edge_dst index out of range")
     if P and (int(patch_frame.min()) < 0 or int(patch_frame.max()) >= F):
-        raise ValueError("patch_frame index out of range")
+        raise ArgumentError("patch_frame index out of range")
 
 
 def visual_gauss_newton(

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from avio.data.types import ImuNoise
-from avio.errors import ConfigError, DataError
+from avio.errors import ArgumentError, ConfigError, DataError
 from avio.io_utils import atomic_path
 
 STATE_DIM = 15  # per keyframe: [rot 3, trans 3] (Pose3 tangent), vel 3, bias [acc 3, gyro 3]
@@ -255,7 +255,7 @@ def merge_out_keyframe(window: Window, k: int) -> Window:
     keyframe k-1."""
     K = window.n_frames
     if not 0 < k < K - 1:
-        raise ValueError(f"only an inner keyframe can be merged out, got {k} of {K}")
+        raise ArgumentError(f"only an inner keyframe can be merged out, got {k} of {K}")
     keep_f = np.arange(K) != k
     new_frame = np.cumsum(keep_f) - 1
     keep_p = window.patch_frame != k
@@ -295,7 +295,7 @@ def merge_out_keyframe(window: Window, k: int) -> Window:
         zero_velocity=None if w.zero_velocity is None else w.zero_velocity[keep_f])
     if window.prior is not None:
         if k in set(window.prior.frames.tolist()):
-            raise ValueError("cannot merge out a keyframe that the marginalisation prior holds")
+            raise ArgumentError("cannot merge out a keyframe that the marginalisation prior holds")
         out.prior = MarginalPrior(**{f.name: np.array(getattr(window.prior, f.name))
                                      for f in fields(MarginalPrior)})
         out.prior.frames = new_frame[window.prior.frames]

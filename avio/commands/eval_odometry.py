@@ -20,66 +20,145 @@ import json
 import statistics
 import sys
 from pathlib import Path
+from typing import Literal
 
-from avio.cli import add_learned_frontend_args, add_tracking_args, tracking_config
+from avio.cli import add_config_args, add_learned_frontend_args, parse_given, print_config
+from avio.errors import ConfigError
 from avio.vio.visual_odometry import VoConfig
+
+FRONTENDS = ("learned", "klt", "oracle")
+
+
+@dataclasses.dataclass(frozen=True)
+class OdometryEvalConfig:
+    """One odometry evaluation: sequences x front ends x seeds, and how each run tracks."""
+
+    data: tuple[str, ...]
+    frontend: tuple[Literal["learned", "klt", "oracle"], ...] = ("learned", "klt")
+    seeds: tuple[int, ...] = (VoConfig.seed,)
+    mode: Literal["vo", "vio"] = "vo"  # vo: visual only (Sim(3)); vio: visual-inertial
+    backend: Literal["gtsam", "torch"] = "gtsam"  # vio only
+    imu_bias: Literal["learned", "random-walk"] = "learned"  # vio only
+    weights: str | None = None  # learned: None = the shipped weights
+    iterations: int = 1  # learned: network calls per round
+    input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
+    start: int = 0  # first frame of every sequence
+    max_frames: int | None = None
+    out: str = "outputs/eval_odometry"  # folder for the trajectories
+    json: str | None = None  # also write the table here
+    threads: int = 2
+    tracking: VoConfig = VoConfig()  # vio runs cap the keyframe gap at 3 on top
+
+    def __post_init__(self) -> None:
+        if not self.data or not self.frontend or not self.seeds:
+            raise ConfigError("data, frontend and seeds must each list at least one entry")
+        if min(self.iterations, self.threads) < 1 or self.start < 0:
+            raise ConfigError(f"iterations and threads must be >= 1 and start >= 0, got "
+                              f"{self.iterations}, {self.threads}, {self.start}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ConfigError(f"max_frames must be >= 1 (or null), got {self.max_frames}")
+
+
+# option dest -> config key (dotted: inside ``tracking``)
+_KEYS = {
+    "data": "data", "frontend": "frontend", "seeds": "seeds", "mode": "mode",
+    "backend": "backend", "imu_bias": "imu_bias", "weights": "weights",
+    "iterations": "iterations", "input_size": "input_size", "start": "start",
+    "max_frames": "max_frames", "out": "out", "json": "json", "threads": "threads",
+    "patches": "tracking.patches_per_frame", "updates": "tracking.updates",
+    "confidence_power": "tracking.confidence_power",
+    "edge_frame_radius": "tracking.edge_frame_radius",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Every option; the defaults are :class:`OdometryEvalConfig`'s."""
+    d = OdometryEvalConfig(data=("-",))
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_config_args(p)
+    p.add_argument("--data", nargs="+", help="ASL sequence folders (required without --config)")
+    p.add_argument("--frontend", nargs="+", default=list(d.frontend), choices=FRONTENDS)
+    add_learned_frontend_args(p, "learned: network calls per round")
+    p.add_argument("--start", type=int, default=d.start, help="first frame of every sequence")
+    p.add_argument("--max-frames", type=int, default=d.max_frames)
+    p.add_argument("--patches", type=int, default=d.tracking.patches_per_frame,
+                   help="patches per frame (default %(default)s)")
+    p.add_argument("--updates", type=int, default=d.tracking.updates,
+                   help="front end + solver rounds per frame (default %(default)s)")
+    p.add_argument("--confidence-power", type=float, default=None,
+                   help="solver weight = front-end confidence ** this (default: the front "
+                        "end's own, learned 3, KLT 1)")
+    p.add_argument("--edge-frame-radius", type=int, default=None,
+                   help="edge budget: link patches to window frames at most this many "
+                        "positions away (default: every window frame)")
+    p.add_argument("--out", default=d.out, help="folder for trajectories")
+    p.add_argument("--json", default=None, help="write the table here too")
+    p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--mode", choices=("vo", "vio"), default=d.mode,
+                   help="vo: visual only (Sim(3)); vio: visual-inertial (also SE(3))")
+    p.add_argument("--backend", choices=("gtsam", "torch"), default=d.backend, help="vio only")
+    p.add_argument("--imu-bias", choices=("learned", "random-walk"), default=d.imu_bias,
+                   help="vio only")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(d.seeds),
+                   help="random seeds of the patch choice; one run each (default %(default)s)")
+    return p
+
+
+def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, given: set[str]
+                     ) -> OdometryEvalConfig:
+    """The evaluation's config: ``--config``'s file, then the options given here (without a
+    file, every option, so that the parser's defaults apply)."""
+    from avio.config_io import load_config
+
+    if a.config is None and "data" not in given:
+        p.error("--data is required without --config")
+    keys = given if a.config is not None else set(_KEYS)
+    over = {key: getattr(a, dest) for dest, key in _KEYS.items() if dest in keys}
+    return load_config(a.config, OdometryEvalConfig, over)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", nargs="+", required=True, help="ASL sequence folders")
-    p.add_argument("--frontend", nargs="+", default=["learned", "klt"],
-                   choices=["learned", "klt", "oracle"])
-    add_learned_frontend_args(p, "learned: network calls per round")
-    p.add_argument("--start", type=int, default=0, help="first frame of every sequence")
-    p.add_argument("--max-frames", type=int, default=None)
-    add_tracking_args(p)
-    p.add_argument("--out", default="outputs/eval_odometry", help="folder for trajectories")
-    p.add_argument("--json", default=None, help="write the table here too")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--mode", choices=("vo", "vio"), default="vo",
-                   help="vo: visual only (Sim(3)); vio: visual-inertial (also SE(3))")
-    p.add_argument("--backend", choices=("gtsam", "torch"), default="gtsam", help="vio only")
-    p.add_argument("--imu-bias", choices=("learned", "random-walk"), default="learned",
-                   help="vio only")
-    p.add_argument("--seeds", type=int, nargs="+", default=[VoConfig.seed],
-                   help="random seeds of the patch choice; one run each (default %(default)s)")
-    a = p.parse_args(argv)
-
+    p = build_parser()
+    a, given = parse_given(p, argv)
+    cfg = config_from_args(p, a, given)
+    if a.print_config:
+        return print_config(cfg)
     import torch
 
+    from avio.config_io import config_to_dict
     from avio.data import open_sequence
     from avio.eval.odometry import evaluate_run, save_trajectory
     from avio.io_utils import atomic_write_text
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_inertial import VioConfig
 
-    torch.set_num_threads(a.threads)
+    torch.set_num_threads(cfg.threads)
     rows = []
-    labels = sequence_labels(a.data)
-    runs = [(data, name, seed) for data in a.data for name in a.frontend for seed in a.seeds]
-    base = tracking_config(a)
+    labels = sequence_labels(list(cfg.data))
+    runs = [(data, name, seed) for data in cfg.data for name in cfg.frontend
+            for seed in cfg.seeds]
+    base = cfg.tracking
     for data, name, seed in runs:
         config = dataclasses.replace(base, seed=seed)
-        with open_sequence(data, start=a.start) as seq:
+        with open_sequence(data, start=cfg.start) as seq:
             if name == "oracle" and not seq.has_depth:
                 continue
             learned = name == "learned"
-            fe = make_frontend(name, a.weights if learned else None,
-                               a.iterations if learned else 1, seq=seq,
-                               input_size=a.input_size if learned else None)
-            if a.mode == "vio":
+            fe = make_frontend(name, cfg.weights if learned else None,
+                               cfg.iterations if learned else 1, seq=seq,
+                               input_size=cfg.input_size if learned else None)
+            if cfg.mode == "vio":
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
-                                 backend=a.backend, imu_bias=a.imu_bias)
-                res = run_visual_inertial(seq, fe, vcfg, a.max_frames, record_edges=True)
+                                 backend=cfg.backend, imu_bias=cfg.imu_bias)
+                res = run_visual_inertial(seq, fe, vcfg, cfg.max_frames, record_edges=True)
             else:
-                res = run_visual_odometry(seq, fe, config, a.max_frames, record_edges=True)
+                res = run_visual_odometry(seq, fe, config, cfg.max_frames, record_edges=True)
             ev = evaluate_run(res, seq) or {}
         stem = labels[data].replace("/", "_") + f"_{name}"
-        stem += f"_seed{seed}" if len(a.seeds) > 1 else ""
-        traj = save_trajectory(res, Path(a.out) / f"{stem}.txt")
-        row = {"sequence": labels[data], "frontend": name, "seed": seed, "mode": a.mode,
+        stem += f"_seed{seed}" if len(cfg.seeds) > 1 else ""
+        traj = save_trajectory(res, Path(cfg.out) / f"{stem}.txt")
+        row = {"sequence": labels[data], "frontend": name, "seed": seed, "mode": cfg.mode,
                "frames": res["frames"],
                "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
                "network_input_size": getattr(fe, "input_size", None)}
@@ -89,12 +168,12 @@ def main(argv: list[str] | None = None) -> int:
             if "rpe_1m_sim3" in ev:
                 row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
             row["epipolar"] = ev["epipolar"]
-        if a.mode == "vio":
+        if cfg.mode == "vio":
             row.update(init=res["init"], reinitialisations=len(res["reinitialisations"]))
         rows.append(row)
         print(json.dumps(row), file=sys.stderr)
     summary = summarize_seeds(rows)
-    out = {"config": dataclasses.asdict(base), "seeds": a.seeds, "rows": rows,
+    out = {"config": config_to_dict(cfg), "seeds": list(cfg.seeds), "rows": rows,
            "summary": summary}
     text = json.dumps(out, indent=2)
     print(text)
@@ -109,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r.get('rpe_1m_sim3_m', nan):.4f} | "
               f"{epi.get('median_px', nan):.3f} | {epi.get('within_1px', nan):.3f} | "
               f"{r['fps']:.2f} |", file=sys.stderr)
-    if len(a.seeds) > 1:
-        print(f"\n| sequence | front end | median ATE Sim(3) of {len(a.seeds)} m | min | max | "
+    if len(cfg.seeds) > 1:
+        print(f"\n| sequence | front end | median ATE Sim(3) of {len(cfg.seeds)} m | min | max | "
               "median ATE SE(3) m | min | max | median epipolar px |", file=sys.stderr)
         print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
         for r in summary:
@@ -120,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['ate_se3_median_m']:.4f} | {r['ate_se3_min_m']:.4f} | "
                   f"{r['ate_se3_max_m']:.4f} | {nan if epi is None else epi:.3f} |",
                   file=sys.stderr)
-    if a.json:
-        atomic_write_text(a.json, text + "\n")
+    if cfg.json:
+        atomic_write_text(cfg.json, text + "\n")
     return 0
 
 

@@ -9,7 +9,7 @@ the Sim(3) ATE).
 
   python scripts/run_sequence.py
   python scripts/run_sequence.py --data ../shared/data/euroc/MH_01_easy_frames_100-699
-  python scripts/run_sequence.py --config configs/run_default.yaml --backend torch
+  python scripts/run_sequence.py --config configs/run/default.yaml --backend torch
 """
 
 from __future__ import annotations

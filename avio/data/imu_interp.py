@@ -10,13 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from avio.data.types import ImuSamples
+from avio.errors import ArgumentError
 
 
 def interpolate_imu(imu: ImuSamples, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
     """Gyro and accel linearly interpolated at ``t_ns`` (must lie within the IMU's time span)."""
     t = imu.t_ns
     if t_ns < t[0] or t_ns > t[-1]:
-        raise ValueError(f"time {t_ns} outside the IMU span [{t[0]}, {t[-1]}]")
+        raise ArgumentError(f"time {t_ns} outside the IMU span [{t[0]}, {t[-1]}]")
     j = int(np.searchsorted(t, t_ns, side="left"))
     if t[j] == t_ns:
         return imu.gyro[j].copy(), imu.acc[j].copy()
@@ -28,7 +29,7 @@ def interpolate_imu(imu: ImuSamples, t_ns: int) -> tuple[np.ndarray, np.ndarray]
 def imu_between(imu: ImuSamples, t0_ns: int, t1_ns: int) -> ImuSamples:
     """Samples with t0 < t < t1 plus interpolated samples at exactly t0 and t1 (t0 < t1)."""
     if not t1_ns > t0_ns:
-        raise ValueError(f"empty interval [{t0_ns}, {t1_ns}]")
+        raise ArgumentError(f"empty interval [{t0_ns}, {t1_ns}]")
     g0, a0 = interpolate_imu(imu, t0_ns)
     g1, a1 = interpolate_imu(imu, t1_ns)
     lo = int(np.searchsorted(imu.t_ns, t0_ns, side="right"))

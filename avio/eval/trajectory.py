@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from avio.data.types import GroundTruth
-from avio.errors import DataError
+from avio.errors import ArgumentError, DataError
 from avio.geometry.so3_np import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from avio.io_utils import atomic_write_text
 
@@ -39,12 +39,12 @@ def check_poses(t_ns: np.ndarray, p: np.ndarray, R: np.ndarray | None) -> None:
     t_ns, p = np.asarray(t_ns), np.asarray(p)
     n = t_ns.shape[0] if t_ns.ndim == 1 else -1
     if n < 0 or p.shape != (n, 3) or (R is not None and np.shape(R) != (n, 3, 3)):
-        raise ValueError(
+        raise ArgumentError(
             f"need t (N,), p (N, 3), R (N, 3, 3); got {t_ns.shape}, {p.shape}, "
             f"{None if R is None else np.shape(R)}"
         )
     if n > 1 and np.any(np.diff(t_ns) <= 0):
-        raise ValueError("timestamps must be strictly increasing")
+        raise ArgumentError("timestamps must be strictly increasing")
 
 
 def _format_time(t_ns: int) -> str:

@@ -16,6 +16,7 @@ import gtsam
 import numpy as np
 
 from avio.data.types import ImuNoise, ImuSamples
+from avio.errors import ArgumentError
 from avio.imu.params import combined_preintegration_params, preintegration_params
 
 BiasLike = gtsam.imuBias.ConstantBias | tuple[Sequence[float], Sequence[float]]
@@ -41,7 +42,7 @@ def integrate_measurements(pim, acc, gyro, dt):  # noqa: ANN001, ANN201 - gtsam 
     dt = np.asarray(dt, dtype=np.float64)
     n = dt.shape[0] if dt.ndim == 1 else -1
     if n < 0 or acc.shape != (n, 3) or gyro.shape != (n, 3):
-        raise ValueError(f"acc and gyro must be (N, 3) and dt (N,), got {acc.shape}, "
+        raise ArgumentError(f"acc and gyro must be (N, 3) and dt (N,), got {acc.shape}, "
                          f"{gyro.shape}, {dt.shape}")
     for k in range(n):
         pim.integrateMeasurement(acc[k], gyro[k], float(dt[k]))
@@ -50,10 +51,10 @@ def integrate_measurements(pim, acc, gyro, dt):  # noqa: ANN001, ANN201 - gtsam 
 
 def _integrate(pim, samples: ImuSamples):  # noqa: ANN001, ANN202 - gtsam pim types
     if len(samples) < 2:
-        raise ValueError(f"an IMU factor needs at least 2 samples, got {len(samples)}")
+        raise ArgumentError(f"an IMU factor needs at least 2 samples, got {len(samples)}")
     dts = np.diff(samples.t_ns).astype(np.float64) * 1e-9
     if np.any(dts <= 0):
-        raise ValueError("IMU timestamps must increase strictly")
+        raise ArgumentError("IMU timestamps must increase strictly")
     return integrate_measurements(pim, samples.acc[:-1], samples.gyro[:-1], dts)
 
 

@@ -22,6 +22,7 @@ import gtsam
 import numpy as np
 
 from avio import _cpp
+from avio.errors import ArgumentError
 from avio.factors.keys import D, X
 from avio.geometry.projection import MARGIN_PX, MIN_DEPTH
 
@@ -68,7 +69,7 @@ class ReprojectionCache:
         P = problem.patch_uv.shape[0]
         order = np.argsort(problem.edge_patch, kind="stable")
         if not np.array_equal(order, np.arange(order.size)):
-            raise ValueError("edges must be sorted by patch (as Window stores them)")
+            raise ArgumentError("edges must be sorted by patch (as Window stores them)")
         counts = np.bincount(problem.edge_patch, minlength=P)
         self.start = np.concatenate([[0], np.cumsum(counts)[:-1]])
         self.count = counts

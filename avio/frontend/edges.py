@@ -15,6 +15,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from avio.errors import ArgumentError
+
 
 @dataclass
 class PatchSet:
@@ -27,7 +29,7 @@ class PatchSet:
     def __post_init__(self) -> None:
         p = self.frame.shape[0]
         if self.frame.shape != (p,) or self.uv.shape != (p, 2) or self.inv_depth.shape != (p,):
-            raise ValueError(f"inconsistent patch shapes: frame {tuple(self.frame.shape)}, "
+            raise ArgumentError(f"inconsistent patch shapes: frame {tuple(self.frame.shape)}, "
                              f"uv {tuple(self.uv.shape)}, inv_depth {tuple(self.inv_depth.shape)}")
 
     def __len__(self) -> int:
@@ -51,12 +53,12 @@ class EdgeSet:
                   "target_uv": (self.target_uv, (e, 2)), "confidence": (self.confidence, (e, 2))}
         for name, (t, shape) in shapes.items():
             if tuple(t.shape) != shape:
-                raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+                raise ArgumentError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
         n_p = len(self.patches)
         if e and (int(self.edge_patch.min()) < 0 or int(self.edge_patch.max()) >= n_p):
-            raise ValueError("edge_patch indexes outside the patch set")
+            raise ArgumentError("edge_patch indexes outside the patch set")
         if e and not bool(((self.confidence > 0) & (self.confidence < 1)).all()):
-            raise ValueError("confidence must lie in (0, 1)")
+            raise ArgumentError("confidence must lie in (0, 1)")
 
     def __len__(self) -> int:
         return int(self.edge_patch.shape[0])

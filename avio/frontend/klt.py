@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import torch
 
+from avio.errors import ArgumentError
 from avio.frontend.edges import EdgeSet, PatchSet
 
 MIN_CONF = 1e-3
@@ -42,7 +43,7 @@ class KltFrontend:
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         if image.ndim != 2 or image.dtype != np.uint8:
-            raise ValueError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
+            raise ArgumentError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
         self.remove_frame(frame_id)  # a replaced image invalidates its cached matches
         self.frames[int(frame_id)] = image
 

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import torch
 
+from avio.errors import ArgumentError, ConfigError
 from avio.frontend.edges import EdgeSet, PatchSet
 from avio.learning.checkpoint import default_weights_path, load_frontend
 from avio.learning.encoder import STRIDE, normalize_image
@@ -24,6 +25,59 @@ from avio.learning.frontend_net import FrameFeatures, FrontendNet
 from avio.learning.patchify import gradient_score, select_centers
 
 CONF_EPS = 1e-4
+
+
+class FeatureStore:
+    """Encoded frames in preallocated slots: a window's features are read in place, with no
+    per-call copy (stacking ten frames' pyramids cost ~15 ms a call)."""
+
+    def __init__(self, capacity: int = 16) -> None:
+        self.capacity = capacity
+        self.slot: dict[int, int] = {}
+        self.score: dict[int, torch.Tensor] = {}
+        self.pyramid: list[torch.Tensor] = []
+        self.context: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return len(self.slot)
+
+    def __contains__(self, frame_id: int) -> bool:
+        return frame_id in self.slot
+
+    def add(self, frame_id: int, pyramid: list[torch.Tensor], context: torch.Tensor,
+            score: torch.Tensor) -> None:
+        """Store one frame's levels (C,h,w), context (Cc,h,w) and patch score."""
+        shapes = [p.shape for p in pyramid] + [context.shape]
+        if self.context is None or [p.shape[1:] for p in self.pyramid] + [
+                self.context.shape[1:]] != shapes:
+            if self.slot:
+                raise ArgumentError("frame features differ in shape from the stored frames")
+            self.pyramid = [p.new_empty((self.capacity, *p.shape)) for p in pyramid]
+            self.context = context.new_empty((self.capacity, *context.shape))
+        slot = self.slot.get(frame_id)
+        if slot is None:
+            used = set(self.slot.values())
+            slot = next((k for k in range(self.capacity) if k not in used), self.capacity)
+            if slot == self.capacity:
+                self._grow()
+        for level, p in zip(self.pyramid, pyramid, strict=True):
+            level[slot] = p
+        self.context[slot] = context
+        self.slot[frame_id], self.score[frame_id] = slot, score
+
+    def _grow(self) -> None:
+        """Double the capacity, keeping the stored frames in their slots."""
+        self.pyramid = [torch.cat([p, torch.empty_like(p)]) for p in self.pyramid]
+        self.context = torch.cat([self.context, torch.empty_like(self.context)])
+        self.capacity *= 2
+
+    def remove(self, frame_id: int) -> None:
+        self.slot.pop(frame_id, None)
+        self.score.pop(frame_id, None)
+
+    def features(self) -> FrameFeatures:
+        """Every slot (stored or free) as one batch; index it with :attr:`slot`."""
+        return FrameFeatures(self.pyramid, self.context)
 
 
 class LearnedFrontend:
@@ -43,13 +97,15 @@ class LearnedFrontend:
         cfg = self.net.config
         self.max_input_size = tuple(max_input_size or (cfg.input_width, cfg.input_height))
         if min(self.max_input_size) < 4 * STRIDE:
-            raise ValueError(f"max_input_size {self.max_input_size} is too small")
+            raise ConfigError(f"max_input_size {self.max_input_size} is too small")
         self.image_size: tuple[int, int] | None = None
         self.input_size: tuple[int, int] | None = None
         if image_size is not None:
             self._set_image_size(tuple(image_size))
         self.iterations = iterations
-        self.feats: dict[int, tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]] = {}
+        self.store = FeatureStore()
+        # per frame id: (patch centres (n,2) feature px, their matching patches, context)
+        self._patch_cache: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
     def _set_image_size(self, size: tuple[int, int]) -> None:
         """Fix the full-resolution size and the working size the network sees."""
@@ -61,59 +117,78 @@ class LearnedFrontend:
     def _scale(self) -> torch.Tensor:
         """Feature pixels per full-resolution pixel along (u, v)."""
         if self.image_size is None or self.input_size is None:
-            raise ValueError("no frame added yet (image size unknown)")
+            raise ArgumentError("no frame added yet (image size unknown)")
         w, h = self.image_size
         return torch.tensor([self.input_size[0] / w / STRIDE, self.input_size[1] / h / STRIDE])
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         if image.ndim != 2 or image.dtype != np.uint8:
-            raise ValueError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
+            raise ArgumentError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
         size = (image.shape[1], image.shape[0])
-        if self.image_size is None or (not self.feats and size != self.image_size):
+        if self.image_size is None or (not len(self.store) and size != self.image_size):
             self._set_image_size(size)  # a new sequence may have another size
         elif size != self.image_size:
-            raise ValueError(f"frame size {size} differs from {self.image_size}")
+            raise ArgumentError(f"frame size {size} differs from {self.image_size}")
         if size != self.input_size:
             image = cv2.resize(image, self.input_size, interpolation=cv2.INTER_AREA)
         x = torch.from_numpy(np.ascontiguousarray(image))[None]
         with torch.no_grad():
             f = self.net.encode(x)
             score = gradient_score(normalize_image(x))[0]
-        self.feats[int(frame_id)] = ([p[0] for p in f.pyramid], f.context[0], score)
+        self.store.add(int(frame_id), [p[0] for p in f.pyramid], f.context[0], score)
+        self._patch_cache.pop(int(frame_id), None)
 
     def remove_frame(self, frame_id: int) -> None:
-        self.feats.pop(int(frame_id), None)
+        self.store.remove(int(frame_id))
+        self._patch_cache.pop(int(frame_id), None)
 
     def select_patches(self, frame_id: int, n: int, generator: torch.Generator | None = None
                        ) -> torch.Tensor:
         """Gradient-biased patch centres (n,2) in full-resolution pixels."""
-        score = self.feats[int(frame_id)][2]
+        score = self.store.score[int(frame_id)]
         centers = select_centers(score, n, "gradient", generator)
         return centers / self._scale()
 
-    def _stack(self, ids: list[int]) -> FrameFeatures:
-        missing = [i for i in ids if i not in self.feats]
-        if missing:
-            raise KeyError(f"frames {missing} were never added")
-        levels = len(self.feats[ids[0]][0])
-        pyr = [torch.stack([self.feats[i][0][lv] for i in ids]) for lv in range(levels)]
-        return FrameFeatures(pyr, torch.stack([self.feats[i][1] for i in ids]))
+    def _patch_features(self, patches: PatchSet, slot: torch.Tensor, scale: torch.Tensor,
+                        feats: FrameFeatures) -> tuple[torch.Tensor, torch.Tensor]:
+        """Matching patches and context of ``patches``, sampled once per frame and patch set:
+        a frame whose patch centres did not change since the last call reuses them."""
+        gmap = ctx = None
+        for fid in torch.unique(patches.frame).tolist():
+            sel = (patches.frame == fid).nonzero(as_tuple=True)[0]
+            centers = patches.uv[sel].float() * scale
+            hit = self._patch_cache.get(fid)
+            if hit is None or hit[0].shape != centers.shape or not torch.equal(hit[0], centers):
+                g, c = self.net.patch_features(feats, slot[sel], centers)
+                hit = self._patch_cache[fid] = (centers, g, c)
+            if gmap is None:
+                gmap = hit[1].new_empty((len(patches), *hit[1].shape[1:]))
+                ctx = hit[2].new_empty((len(patches), *hit[2].shape[1:]))
+            gmap[sel], ctx[sel] = hit[1], hit[2]
+        return gmap, ctx
 
     def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                 init_uv: torch.Tensor, iterations: int | None = None) -> EdgeSet:
         iters = self.iterations if iterations is None else iterations
         ids = sorted(set(patches.frame.tolist()) | set(edge_dst.tolist()))
-        local = {fid: k for k, fid in enumerate(ids)}
-        to_local = torch.tensor([local.get(i, -1) for i in range(max(ids) + 1)])
-        pf, dst = to_local[patches.frame], to_local[edge_dst]
+        missing = [i for i in ids if i not in self.store]
+        if missing:
+            raise KeyError(f"frames {missing} were never added")
+        to_slot = torch.full((max(ids) + 1,), -1, dtype=torch.long)
+        rank = torch.full((self.store.capacity,), -1, dtype=torch.long)
+        for k, fid in enumerate(ids):
+            to_slot[fid] = self.store.slot[fid]
+            rank[self.store.slot[fid]] = k
+        pf, dst = to_slot[patches.frame], to_slot[edge_dst]
         s = self._scale()
         with torch.no_grad():
-            feats = self._stack(ids)
-            gmap, ctx = self.net.patch_features(feats, pf, patches.uv.float() * s)
+            feats = self.store.features()
+            gmap, ctx = self._patch_features(patches, pf, s, feats)
             coords = init_uv.float() * s
             conf = torch.full_like(coords, 0.5)
             for _ in range(iters):
-                delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords)
+                delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords,
+                                               rank)
                 coords = coords + delta
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv.dtype),

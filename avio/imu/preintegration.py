@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from avio.data.types import ImuNoise, ImuSamples
+from avio.errors import ArgumentError
 from avio.geometry import so3
 
 SCHEMES = ("tangent", "product")
@@ -209,21 +210,21 @@ def preintegrate(
     A padded step is the identity (A = I, Q = 0, G = 0).
     """
     if scheme not in SCHEMES:
-        raise ValueError(f"unknown preintegration scheme {scheme!r}, expected one of {SCHEMES}")
+        raise ArgumentError(f"unknown preintegration scheme {scheme!r}, expected one of {SCHEMES}")
     if acc.ndim != 3 or acc.shape[-1] != 3 or gyro.shape != acc.shape:
-        raise ValueError(f"acc and gyro must both be (B, N, 3), got {tuple(acc.shape)}, "
+        raise ArgumentError(f"acc and gyro must both be (B, N, 3), got {tuple(acc.shape)}, "
                          f"{tuple(gyro.shape)}")
     B, N = acc.shape[:2]
     if dt.shape != (B, N):
-        raise ValueError(f"dt must be (B, N) = {(B, N)}, got {tuple(dt.shape)}")
+        raise ArgumentError(f"dt must be (B, N) = {(B, N)}, got {tuple(dt.shape)}")
     if bias_acc.shape != (B, 3) or bias_gyro.shape != (B, 3):
-        raise ValueError(f"biases must be (B, 3), got {tuple(bias_acc.shape)}, "
+        raise ArgumentError(f"biases must be (B, 3), got {tuple(bias_acc.shape)}, "
                          f"{tuple(bias_gyro.shape)}")
     if mask is not None and mask.shape != (B, N):
-        raise ValueError(f"mask must be (B, N) = {(B, N)}, got {tuple(mask.shape)}")
+        raise ArgumentError(f"mask must be (B, N) = {(B, N)}, got {tuple(mask.shape)}")
     valid = torch.ones(B, N, dtype=torch.bool, device=acc.device) if mask is None else mask
     if bool((dt.detach()[valid] <= 0).any()):
-        raise ValueError("every integrated step needs dt > 0")
+        raise ArgumentError("every integrated step needs dt > 0")
 
     dtype, dev = acc.dtype, acc.device
     Qa = params.acc_noise_density**2
@@ -326,14 +327,14 @@ def intervals_from_samples(
     interval (it starts the next one). A single sample gives an empty (identity) interval.
     """
     if len(samples) == 0:
-        raise ValueError("intervals_from_samples needs at least one interval")
+        raise ArgumentError("intervals_from_samples needs at least one interval")
     steps = []
     for i, s in enumerate(samples):
         if len(s) < 1:
-            raise ValueError(f"interval {i} has no IMU sample")
+            raise ArgumentError(f"interval {i} has no IMU sample")
         d = np.diff(s.t_ns)
         if np.any(d <= 0):
-            raise ValueError(f"interval {i}: IMU timestamps not strictly increasing")
+            raise ArgumentError(f"interval {i}: IMU timestamps not strictly increasing")
         steps.append(len(s) - 1)
     B, N = len(samples), max(max(steps), 1)
     acc = np.zeros((B, N, 3))
@@ -356,9 +357,9 @@ def merge_samples(first: ImuSamples, second: ImuSamples) -> ImuSamples:
     these samples rather than composed from the two preintegrations.
     """
     if len(first) == 0 or len(second) == 0:
-        raise ValueError("cannot merge an empty IMU interval")
+        raise ArgumentError("cannot merge an empty IMU interval")
     if int(first.t_ns[-1]) != int(second.t_ns[0]):
-        raise ValueError(
+        raise ArgumentError(
             f"intervals are not consecutive: first ends at {int(first.t_ns[-1])} ns, "
             f"second starts at {int(second.t_ns[0])} ns"
         )

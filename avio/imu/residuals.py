@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import torch
 
+from avio.errors import ArgumentError
 from avio.geometry import so3
 from avio.imu.preintegration import Preintegration
 
@@ -113,7 +114,7 @@ def combined_residual_covariance(pre: Preintegration) -> torch.Tensor:
     correlation with the navigation rows flips sign: J S cov S J^T, S = diag(I9, -I6).
     """
     if pre.cov_combined is None:
-        raise ValueError("combined_residual_covariance needs preintegrate(..., combined=True)")
+        raise ArgumentError("combined_residual_covariance needs preintegrate(..., combined=True)")
     B = pre.dt.shape[0]
     dtype, dev = pre.cov_combined.dtype, pre.cov_combined.device
     J = torch.zeros(B, 15, 15, dtype=dtype, device=dev)

@@ -21,7 +21,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from avio.data.types import ImuSamples
-from avio.errors import WeightsError
+from avio.errors import ArgumentError, ConfigError, WeightsError
 from avio.io_utils import atomic_write_with
 
 META_FORMAT = "avio.bias_net/1"
@@ -48,9 +48,9 @@ class BiasNormalization:
         for name, value in asdict(self).items():
             v = np.asarray(value, dtype=np.float64)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"BiasNormalization.{name} needs 3 finite values, got {value}")
+                raise ConfigError(f"BiasNormalization.{name} needs 3 finite values, got {value}")
             if not name.endswith("mean") and not np.all(v > 0):
-                raise ValueError(f"BiasNormalization.{name} must be positive, got {value}")
+                raise ConfigError(f"BiasNormalization.{name} must be positive, got {value}")
 
     @staticmethod
     def from_samples(
@@ -74,7 +74,7 @@ class BiasNet(nn.Module):
     def __init__(self, hidden: int = 64, norm: BiasNormalization | None = None) -> None:
         super().__init__()
         if hidden < 1:
-            raise ValueError(f"hidden size must be >= 1, got {hidden}")
+            raise ConfigError(f"hidden size must be >= 1, got {hidden}")
         self.hidden = int(hidden)
         self.norm = norm or BiasNormalization()
         for name, value in asdict(self.norm).items():
@@ -100,10 +100,10 @@ class BiasNet(nn.Module):
         """
         B, N = acc.shape[:2]
         if gyro.shape != acc.shape or acc.shape[-1] != 3:
-            raise ValueError(f"acc and gyro must be (B, N, 3), got {tuple(acc.shape)}, "
+            raise ArgumentError(f"acc and gyro must be (B, N, 3), got {tuple(acc.shape)}, "
                              f"{tuple(gyro.shape)}")
         if prev_bias_acc.shape != (B, 3) or prev_bias_gyro.shape != (B, 3):
-            raise ValueError("previous biases must be (B, 3)")
+            raise ArgumentError("previous biases must be (B, 3)")
         dtype = self.head.weight.dtype
         a = ((acc.to(dtype) - self.acc_mean.to(dtype)) / self.acc_std.to(dtype))
         w = ((gyro.to(dtype) - self.gyro_mean.to(dtype)) / self.gyro_std.to(dtype))
@@ -115,7 +115,7 @@ class BiasNet(nn.Module):
             lengths = torch.full((B,), N, dtype=torch.long, device=acc.device)
         else:
             if mask.shape != (B, N):
-                raise ValueError(f"mask must be (B, N) = {(B, N)}, got {tuple(mask.shape)}")
+                raise ArgumentError(f"mask must be (B, N) = {(B, N)}, got {tuple(mask.shape)}")
             lengths = mask.sum(1)
         last = (lengths - 1).clamp_min(0)
         h = out[torch.arange(B, device=acc.device), last]
@@ -158,7 +158,7 @@ class BiasNet(nn.Module):
         try:
             net = BiasNet(int(meta["hidden"]),
                           BiasNormalization(**{k: tuple(v) for k, v in meta["norm"].items()}))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ConfigError) as exc:
             raise WeightsError(meta_path, f"bad metadata ({exc})") from None
         try:
             tensors = load_file(str(path))

@@ -14,18 +14,12 @@ from dataclasses import dataclass
 
 import torch
 
-from avio.errors import ConfigError
+from avio.errors import require
 from avio.geometry import so3
 from avio.geometry.projection import reproject_with_depth
 from avio.learning.encoder import STRIDE
 from avio.learning.flow_data import Clip
 from avio.learning.patchify import select_centers
-
-
-def _check(ok: bool, problem: str) -> None:
-    """Raise ConfigError(problem) unless ``ok`` (NaN comparisons are False, so NaN fails)."""
-    if not ok:
-        raise ConfigError(problem)
 
 
 @dataclass(frozen=True)
@@ -38,7 +32,7 @@ class Perturbation:
 
     def __post_init__(self) -> None:
         for name in ("rot_deg", "trans_m", "log_inv_depth"):
-            _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -59,14 +53,14 @@ class TrainSettings:
     perturbation: Perturbation = Perturbation()
 
     def __post_init__(self) -> None:
-        _check(self.n_updates >= 1, f"n_updates must be >= 1, got {self.n_updates}")
-        _check(self.ba_iters >= 0, f"ba_iters must be >= 0, got {self.ba_iters}")
-        _check(self.n_fixed >= 1, f"n_fixed must be >= 1 (the gauge), got {self.n_fixed}")
+        require(self.n_updates >= 1, f"n_updates must be >= 1, got {self.n_updates}")
+        require(self.ba_iters >= 0, f"ba_iters must be >= 0, got {self.ba_iters}")
+        require(self.n_fixed >= 1, f"n_fixed must be >= 1 (the gauge), got {self.n_fixed}")
         for name in ("pose_weight", "conf_weight"):
-            _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("max_init_epe_px", "loss_clamp_px", "loss_clamp_rad", "loss_clamp_m"):
-            _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
-        _check(0.0 <= self.gradient_fraction <= 1.0,
+            require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
+        require(0.0 <= self.gradient_fraction <= 1.0,
                f"gradient_fraction must lie in [0, 1], got {self.gradient_fraction}")
 
 

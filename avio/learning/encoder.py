@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from avio.errors import ConfigError
+from avio.errors import ArgumentError, ConfigError
 
 STRIDE = 4  # image pixels per feature pixel
 
@@ -64,7 +64,7 @@ class FeatureEncoder(nn.Module):
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         if image.ndim != 4 or image.shape[1] != 1:
-            raise ValueError(f"expected (B,1,H,W) images, got {tuple(image.shape)}")
+            raise ArgumentError(f"expected (B,1,H,W) images, got {tuple(image.shape)}")
         if image.shape[-1] % 8 or image.shape[-2] % 8:
             raise ConfigError(f"image size {tuple(image.shape[-2:])} must be divisible by 8")
         return self.head(self.stage2(self.stage1(self.stem(image))))

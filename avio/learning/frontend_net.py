@@ -106,9 +106,17 @@ class FrontendNet(nn.Module):
 
     def predict(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
                 patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
-                coords: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                coords: torch.Tensor, frame_rank: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Edges (patch, target frame) at current reprojections ``coords`` (E,2) feature px ->
-        flow delta (E,2) feature px and confidence (E,2)."""
+        flow delta (E,2) feature px and confidence (E,2).
+
+        Frame indices address ``feats``; ``frame_rank`` (F,) maps them to time order (the
+        predictor links edges to the previous and next frame), identity when None.
+        """
         corr = correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords,
                            self.config.corr_radius, self.config.patch_radius)
-        return self.update(corr, ctx[edge_patch], edge_patch, patch_frame[edge_patch], edge_dst)
+        src, dst = patch_frame[edge_patch], edge_dst
+        if frame_rank is not None:
+            src, dst = frame_rank[src], frame_rank[dst]
+        return self.update(corr, ctx[edge_patch], edge_patch, src, dst)

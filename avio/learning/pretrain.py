@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from avio.backend.torch_ba import visual_gauss_newton
 from avio.config_io import config_to_dict, portable_path
-from avio.errors import ConfigError, SamplingError, WeightsError
+from avio.errors import SamplingError, WeightsError, require
 from avio.geometry import so3
 from avio.geometry.projection import reproject_with_depth
 from avio.learning.checkpoint import (
@@ -44,12 +44,6 @@ from avio.learning.encoder import STRIDE, normalize_image
 from avio.learning.flow_data import Clip, ClipDataset, find_sequences
 from avio.learning.frontend_net import PRESETS, FrontendNet, preset
 from avio.learning.patchify import gradient_score
-
-
-def _check(ok: bool, problem: str) -> None:
-    """Raise ConfigError(problem) unless ``ok`` (NaN comparisons are False, so NaN fails)."""
-    if not ok:
-        raise ConfigError(problem)
 
 
 def pose_error(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor,
@@ -184,23 +178,23 @@ class PretrainConfig:
     settings: TrainSettings = TrainSettings()
 
     def __post_init__(self) -> None:
-        _check(len(self.data) > 0, "data must list at least one folder")
-        _check(self.preset in PRESETS,
+        require(len(self.data) > 0, "data must list at least one folder")
+        require(self.preset in PRESETS,
                f"preset must be one of {', '.join(map(repr, PRESETS))}, got {self.preset!r}")
         for name in ("steps", "max_stride", "checkpoint_every", "log_every"):
-            _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
-        _check(self.clip_len >= 2, f"clip_len must be >= 2, got {self.clip_len}")
-        _check(self.lr > 0, f"lr must be > 0, got {self.lr}")
+            require(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
+        require(self.clip_len >= 2, f"clip_len must be >= 2, got {self.clip_len}")
+        require(self.lr > 0, f"lr must be > 0, got {self.lr}")
         for name in ("weight_decay", "grad_clip"):
-            _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        _check(self.crop is None or min(self.crop) >= 16,
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        require(self.crop is None or min(self.crop) >= 16,
                f"crop must be at least 16 x 16 pixels (or null), got {self.crop}")
-        _check(self.scale is None or (0 <= self.scale[0] <= 1 and 0 < self.scale[1] <= 1),
+        require(self.scale is None or (0 <= self.scale[0] <= 1 and 0 < self.scale[1] <= 1),
                f"scale must be (probability in [0, 1], smallest factor in (0, 1]), "
                f"got {self.scale}")
-        _check(self.max_minutes is None or self.max_minutes > 0,
+        require(self.max_minutes is None or self.max_minutes > 0,
                f"max_minutes must be > 0 (or null), got {self.max_minutes}")
-        _check(self.threads is None or self.threads >= 1,
+        require(self.threads is None or self.threads >= 1,
                f"threads must be >= 1 (or null), got {self.threads}")
 
 

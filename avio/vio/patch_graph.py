@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
+from avio.errors import ArgumentError
 from avio.geometry.projection import reproject
 
 
@@ -58,7 +59,8 @@ class PatchGraph:
     def add_frame(self, frame_id: int, t_ns: int, R: torch.Tensor, t: torch.Tensor) -> None:
         """Append a frame (newest) with its initial pose."""
         if self.frame_ids and int(t_ns) <= self.t_ns[-1]:
-            raise ValueError(f"frame time {t_ns} ns is not after the previous {self.t_ns[-1]} ns")
+            raise ArgumentError(f"frame time {t_ns} ns is not after the previous "
+                                f"{self.t_ns[-1]} ns")
         self.frame_ids.append(int(frame_id))
         self.t_ns.append(int(t_ns))
         self.R = torch.cat([self.R, R.reshape(1, 3, 3).double()])

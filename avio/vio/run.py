@@ -28,11 +28,7 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
     if name == "learned":
         from avio.frontend.learned import LearnedFrontend
 
-        try:
-            return LearnedFrontend(weights=weights, iterations=iterations,
-                                   max_input_size=input_size)
-        except ValueError as exc:
-            raise ConfigError(f"learned front end: {exc}") from None
+        return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size)
     if weights is not None or iterations != 1 or input_size is not None:
         raise ConfigError("--weights, --iterations and --input-size apply to the learned front "
                           "end only")

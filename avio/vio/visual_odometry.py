@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from avio.backend.torch_ba import visual_gauss_newton
-from avio.errors import ConfigError
+from avio.errors import ArgumentError, ConfigError
 from avio.frontend.edges import EdgeSet, Frontend, PatchSet
 from avio.geometry import se3
 from avio.vio.patch_graph import Edges, PatchGraph
@@ -50,6 +50,9 @@ class VoConfig:
     motion_damping: float = 0.5
     damping: float = 1e-4
     edge_margin_px: float = 8.0
+    # edge budget: a patch links only to window frames at most this many positions from its
+    # own (the paper's local edges); None links every patch to every window frame
+    edge_frame_radius: int | None = None
     # solver weight = front-end confidence ** this (0: ignore it); None: the front end's own
     confidence_power: float | None = None
     robust: bool = True  # Huber-reweight the front end's corrections (IRLS)
@@ -70,6 +73,9 @@ class VoConfig:
                 self.patches_per_frame, self.updates) < 1:
             raise ConfigError("max_keyframe_gap must be >= 2 (or None), patches_per_frame and "
                               "updates >= 1")
+        if self.edge_frame_radius is not None and self.edge_frame_radius < 1:
+            raise ConfigError(f"edge_frame_radius must be >= 1 (or None), got "
+                              f"{self.edge_frame_radius}")
         if self.confidence_power is not None and not self.confidence_power >= 0:
             raise ConfigError(f"confidence_power must be >= 0 (0: ignore the front end's "
                               f"confidence), got {self.confidence_power}")
@@ -154,7 +160,7 @@ class VisualOdometry:
         counted in id differences)."""
         h, w = image.shape[:2]
         if (w, h) != self.size:
-            raise ValueError(f"frame {frame_id}: size {(w, h)} differs from the calibration "
+            raise ArgumentError(f"frame {frame_id}: size {(w, h)} differs from the calibration "
                              f"{self.size}")
         t0 = time.perf_counter()
         self.frontend.add_frame(frame_id, image)
@@ -264,7 +270,7 @@ class VisualOdometry:
         (confidence ** power, Huber-reweighted); None without edges."""
         g, cfg = self.graph, self.cfg
         t0 = time.perf_counter()
-        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px)
+        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
         t0 = self.times.add("edges", t0)
         if len(edges) == 0:
             return None

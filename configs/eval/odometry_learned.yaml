@@ -1,6 +1,6 @@
 # Reproduces the README's odometry table, learned column: 9 sequences, median of seeds 0-4.
 # Keys are scripts/eval_odometry.py's options (underscores); tracking: avio.vio.visual_odometry.VoConfig.
-# (--config for eval_odometry.py is being wired by the VIO work; until then use the command in docs/.)
+# Run: python scripts/eval_odometry.py --config configs/eval/odometry_learned.yaml
 data:
   - ../shared/data/euroc/MH_01_easy_frames_100-699
   - data/synth_eval/euroc_like_corridor_s901

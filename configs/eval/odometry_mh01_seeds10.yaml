@@ -1,6 +1,6 @@
 # Reproduces the MH_01 row of the odometry table: learned and KLT, median of seeds 0-9.
 # Keys are scripts/eval_odometry.py's options (underscores); tracking: avio.vio.visual_odometry.VoConfig.
-# (--config for eval_odometry.py is being wired by the VIO work; until then use the command in docs/.)
+# Run: python scripts/eval_odometry.py --config configs/eval/odometry_mh01_seeds10.yaml
 data:
   - ../shared/data/euroc/MH_01_easy_frames_100-699
 frontend: [learned, klt]
