@@ -72,15 +72,25 @@ def print_config(config: object) -> int:
     return 0
 
 
-def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: str) -> None:
+def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: str,
+                              tracking: bool = True) -> None:
     """``--weights``, ``--iterations`` and ``--input-size`` of the learned front end, the same in
-    every script that runs it."""
+    every script that runs it; with ``tracking`` also ``--encoder-runtime`` and
+    ``--edge-reuse-px`` (what a tracking loop's speed depends on)."""
     parser.add_argument("--weights", default=None,
                         help="learned: front-end safetensors (default: the shipped ones)")
     parser.add_argument("--iterations", type=int, default=1, help=iterations_help)
     parser.add_argument("--input-size", type=int, nargs=2, default=None, metavar=("W", "H"),
                         help="learned: largest image the network sees (default: the weights'; "
                              "larger frames are shrunk, smaller ones used as they are)")
+    if not tracking:
+        return
+    parser.add_argument("--encoder-runtime", choices=("onnx", "torch"), default="onnx",
+                        help="learned: what runs the frozen image encoder (default %(default)s, "
+                             "ONNX Runtime, about 2x faster on a CPU)")
+    parser.add_argument("--edge-reuse-px", type=float, default=None,
+                        help="learned: keep an edge's correlation while its start moves at most "
+                             "this many pixels (default 2; 0 recomputes every edge each frame)")
 
 
 def add_tracking_args(parser: argparse.ArgumentParser) -> None:

@@ -32,6 +32,31 @@ def test_solvers_agree_without_prior(mode: str) -> None:
 
 
 @pytest.mark.parametrize("mode", ["learned", "random_walk"])
+def test_solvers_agree_with_a_yaw_only_first_pose_prior(mode: str) -> None:
+    cfg = SolveConfig(mode=mode, first_tilt_sigma=0.1)
+    for seed in (0, 1):
+        _assert_agree(compare_window(make_synthetic_window(seed, SMALL), cfg, backward=False))
+
+
+def test_yaw_only_prior_holds_the_world_z_rotation_and_frees_the_tilts() -> None:
+    """The information's rotation block has the body direction of world z as its stiff axis."""
+    from avio.backend.problem import first_pose_information
+    from avio.geometry.so3_np import so3_exp
+
+    R0 = so3_exp(np.array([0.3, -0.2, 1.1]))
+    info = first_pose_information(SolveConfig(first_rot_sigma=1e-3, first_tilt_sigma=0.1), R0)
+    u = R0.T @ np.array([0.0, 0.0, 1.0])
+    w, vec = np.linalg.eigh(info[:3, :3])
+    np.testing.assert_allclose(w, [100.0, 100.0, 1e6], rtol=1e-9)
+    np.testing.assert_allclose(abs(vec[:, 2] @ u), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(info[3:, 3:], np.eye(3) * 1e6)
+    plain = first_pose_information(SolveConfig(first_rot_sigma=1e-3), R0)
+    np.testing.assert_allclose(plain, np.eye(6) * 1e6)
+    with pytest.raises(ConfigError, match="first_tilt_sigma"):
+        SolveConfig(first_tilt_sigma=0.0)
+
+
+@pytest.mark.parametrize("mode", ["learned", "random_walk"])
 def test_solvers_agree_with_marginalisation_prior(mode: str) -> None:
     cfg = SolveConfig(mode=mode)
     w = make_synthetic_window(7, WindowPreset(6, 8, 4))

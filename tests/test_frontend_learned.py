@@ -179,3 +179,60 @@ def test_feature_slots_and_patch_cache_give_the_stacked_result() -> None:
         fe.add_frame(k, np.zeros((240, 376), np.uint8))
     assert fe.store.capacity >= 37 and torch.equal(fe.store.pyramid[0][st.slot[3]],
                                                     feats.pyramid[0][0])
+
+
+def test_onnx_encoder_gives_the_torch_features() -> None:
+    """ONNX Runtime runs the same frozen encoder: features equal torch's to 1e-4 (measured
+    ~2e-6), at the weights' size and at another size (the export leaves H, W free)."""
+    from avio.frontend.onnx_encoder import OnnxEncoder
+
+    fe = LearnedFrontend(encoder_runtime="torch")
+    onnx = OnnxEncoder(fe.net)
+    rng = np.random.default_rng(3)
+    for h, w in ((240, 376), (96, 128)):
+        x = torch.from_numpy((rng.random((1, h, w)) * 255).astype(np.uint8))
+        with torch.no_grad():
+            ref = fe.net.encode(x)
+        got = onnx(x)
+        assert len(got.pyramid) == len(ref.pyramid)
+        for a, b in zip([*got.pyramid, got.context], [*ref.pyramid, ref.context], strict=True):
+            assert a.shape == b.shape
+            torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ConfigError, match="encoder runtime"):
+        LearnedFrontend(encoder_runtime="tensorrt")
+
+
+def test_edge_reuse_keeps_the_start_of_unmoved_edges_and_recomputes_moved_ones() -> None:
+    """An edge whose start moved less than edge_reuse_px keeps its correlation: same as a
+    fresh prediction from the old start. Beyond the tolerance it is predicted afresh; a new
+    frame in a slot forgets every edge to or from it."""
+    torch.manual_seed(1)
+    fresh, reuse = LearnedFrontend(edge_reuse_px=0.0), LearnedFrontend(edge_reuse_px=2.0)
+    rng = np.random.default_rng(1)
+    images = [(rng.random((240, 376)) * 255).astype(np.uint8) for _ in range(4)]
+    for fe in (fresh, reuse):
+        for k, im in enumerate(images):
+            fe.add_frame(k, im)
+    n_p = 20
+    pf = torch.arange(4).repeat_interleave(5)
+    uv = (torch.rand(n_p, 2) * torch.tensor([300.0, 180.0]) + 30).double()
+    patches = PatchSet(pf, uv, torch.ones(n_p, dtype=torch.float64))
+    ep, ed = torch.arange(n_p).repeat_interleave(4), torch.arange(4).repeat(n_p)
+    keep = pf[ep] != ed
+    ep, ed = ep[keep], ed[keep]
+    init = uv[ep] + torch.randn(len(ep), 2, dtype=torch.float64)
+    first = reuse.predict(patches, ep, ed, init)
+    torch.testing.assert_close(first.target_uv, fresh.predict(patches, ep, ed, init).target_uv)
+    moved = init.clone()
+    moved[: len(ep) // 2] += 0.5  # within 2 px: reused, target = old start + new delta
+    moved[len(ep) // 2:] += 5.0  # beyond: predicted from the new start
+    got = reuse.predict(patches, ep, ed, moved)
+    mixed = torch.cat([init[: len(ep) // 2], moved[len(ep) // 2:]])
+    torch.testing.assert_close(got.target_uv, fresh.predict(patches, ep, ed, mixed).target_uv)
+    assert reuse.edge_cache.hits == len(ep) // 2
+    for fe in (fresh, reuse):  # frame 3 replaced: its edges are new
+        fe.remove_frame(3)
+        fe.add_frame(3, images[0])
+    again = reuse.predict(patches, ep, ed, mixed)
+    torch.testing.assert_close(again.target_uv, fresh.predict(patches, ep, ed, mixed).target_uv)
+    assert reuse.edge_cache.hits == len(ep) // 2 + int(((pf[ep] != 3) & (ed != 3)).sum())

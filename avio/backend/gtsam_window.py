@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from avio.backend.problem import SolveConfig, check_window_for
+from avio.backend.problem import SolveConfig, check_window_for, first_pose_information
 from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import SolverError
@@ -245,9 +245,9 @@ def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.Nonlinear
 def _add_first_priors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
                       ) -> None:
     """Gauge priors on keyframe 0 at its current estimate (no marginalisation prior yet)."""
-    pose_sig = np.array([config.first_rot_sigma] * 3 + [config.first_trans_sigma] * 3)
+    info = first_pose_information(config, window.R_wb[0])
     graph.add(gtsam.PriorFactorPose3(X(0), pose_to_gtsam(window.R_wb[0], window.t_wb[0]),
-                                     gtsam.noiseModel.Diagonal.Sigmas(pose_sig)))
+                                     gtsam.noiseModel.Gaussian.Information(info)))
     graph.add(gtsam.PriorFactorVector(V(0), np.asarray(window.v_w[0], dtype=np.float64),
                                       gtsam.noiseModel.Isotropic.Sigma(3, config.first_vel_sigma)))
     if config.mode == "random_walk":

@@ -144,13 +144,18 @@ def bias_prior_terms(ba: torch.Tensor, bg: torch.Tensor, ba_hat: torch.Tensor,
 
 
 def pose_prior_term(R: torch.Tensor, t: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor,
-                    sigmas: torch.Tensor) -> UnaryTerm:
-    """GTSAM PriorFactor<Pose3>: e = Logmap(T0^-1 T), J = LogmapDerivative(e) (= Jr(e)^-1)."""
+                    sigmas: torch.Tensor | None = None, info: torch.Tensor | None = None
+                    ) -> UnaryTerm:
+    """GTSAM PriorFactor<Pose3>: e = Logmap(T0^-1 T), J = LogmapDerivative(e) (= Jr(e)^-1);
+    weighted by diagonal ``sigmas`` or a full 6x6 ``info`` (one of the two)."""
+    if (sigmas is None) == (info is None):
+        raise ArgumentError("pose_prior_term takes sigmas or info, not both or neither")
     e = se3.local_coordinates(R0, t0, R, t)
     Jp = torch.linalg.inv(se3.expmap_derivative(e))
     J = torch.zeros(6, STATE, dtype=R.dtype, device=R.device)
     J[:, 0:6] = Jp
-    info = torch.diag(1.0 / sigmas**2)
+    if info is None:
+        info = torch.diag(1.0 / sigmas**2)
     return UnaryTerm(torch.zeros(1, dtype=torch.long, device=R.device), e[None], J[None],
                      info[None])
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from avio.backend.window import Window
 from avio.errors import ConfigError
 
@@ -25,7 +27,10 @@ class SolveConfig:
     iters: int = 2
     damping: float = 1e-4
     n_fixed: int = 2  # visual mode only: frames held fixed (2 also fixes the monocular scale)
-    first_rot_sigma: float = 1e-3  # rad
+    first_rot_sigma: float = 1e-3  # rad; with first_tilt_sigma: about the world z axis (yaw)
+    # roll and pitch of the first keyframe's prior (None: first_rot_sigma on all three axes).
+    # Gravity makes them observable in VIO; only yaw and position are free (4-DoF gauge).
+    first_tilt_sigma: float | None = None  # rad
     first_trans_sigma: float = 1e-3  # m
     first_vel_sigma: float = 0.1  # m/s
     first_bias_acc_sigma: float = 0.1  # random-walk mode
@@ -37,6 +42,8 @@ class SolveConfig:
             raise ConfigError(f"unknown solve mode {self.mode!r}, expected one of {MODES}")
         if not self.zero_velocity_sigma > 0:
             raise ConfigError("zero_velocity_sigma must be > 0")
+        if self.first_tilt_sigma is not None and not self.first_tilt_sigma > 0:
+            raise ConfigError("first_tilt_sigma must be > 0 (or None)")
         if self.iters < 0 or self.damping < 0:
             raise ConfigError("iters and damping must be >= 0")
 
@@ -57,3 +64,23 @@ def check_window_for(window: Window, config: SolveConfig) -> None:
         raise ConfigError("visual mode does not take a marginalisation prior (IMU states)")
     if config.uses_imu and window.n_frames > 1 and not window.imu_mask.any(axis=1).all():
         raise ConfigError("every IMU interval needs at least one sample in the IMU modes")
+
+
+def first_pose_information(config: SolveConfig, R0: np.ndarray) -> np.ndarray:
+    """6x6 information of the first keyframe's pose prior at rotation ``R0`` (GTSAM's Pose3
+    tangent order: rotation, then translation, both in the body frame).
+
+    Without ``first_tilt_sigma`` it is diagonal. With it, the rotation block holds the
+    rotation about the world z axis (body direction u = R0^T e_z) to ``first_rot_sigma`` and
+    the two tilts to ``first_tilt_sigma``: u u^T / s_rot^2 + (I - u u^T) / s_tilt^2.
+    """
+    info = np.zeros((6, 6))
+    if config.first_tilt_sigma is None:
+        info[:3, :3] = np.eye(3) / config.first_rot_sigma**2
+    else:
+        u = np.asarray(R0, dtype=np.float64).T @ np.array([0.0, 0.0, 1.0])
+        uu = np.outer(u, u)
+        info[:3, :3] = uu / config.first_rot_sigma**2 + (np.eye(3) - uu) / (
+            config.first_tilt_sigma**2)
+    info[3:, 3:] = np.eye(3) / config.first_trans_sigma**2
+    return info

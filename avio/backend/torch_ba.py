@@ -26,7 +26,7 @@ from avio.backend.imu_jacobians import (
     pose_prior_term,
     vector_prior_term,
 )
-from avio.backend.problem import SolveConfig
+from avio.backend.problem import SolveConfig, first_pose_information
 from avio.backend.schur import schur_solve
 from avio.backend.visual_terms import (
     EdgeIndex,
@@ -346,8 +346,9 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, R, t, v, ba, bg, d, fi
     if tw.prior is None:
         R0, t0, v0, ba0, bg0 = first
         f = lambda x: torch.tensor(x, dtype=R.dtype, device=R.device)  # noqa: E731
-        unary.append(pose_prior_term(R[0], t[0], R0, t0, f(
-            [config.first_rot_sigma] * 3 + [config.first_trans_sigma] * 3)))
+        info = torch.as_tensor(first_pose_information(config, R0.detach().cpu().numpy()),
+                               dtype=R.dtype, device=R.device)
+        unary.append(pose_prior_term(R[0], t[0], R0, t0, info=info))
         unary.append(vector_prior_term(v[0], v0, f([config.first_vel_sigma] * 3), 6))
         if config.mode == "random_walk":
             unary.append(vector_prior_term(torch.cat([ba[0], bg[0]]), torch.cat([ba0, bg0]),

@@ -25,7 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--json", metavar="PATH", help="also write all results here")
     args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    from avio.threads import set_threads
+
+    set_threads(args.threads)
     results = {"machine": {"cpus": os.cpu_count(), "torch_threads": args.threads,
                            "torch": torch.__version__, "load_avg_1min": os.getloadavg()[0]}}
     names = args.only or list(BENCHMARKS)

@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="also write the results here")
     p.add_argument("--frontend", nargs="+", choices=[*FRONTENDS, "both"], default=["learned"],
                    help="front ends to evaluate ('both' = learned klt)")
-    add_learned_frontend_args(p, "learned: network calls per edge")
+    add_learned_frontend_args(p, "learned: network calls per edge", tracking=False)
     p.add_argument("--clips", type=int, default=pr.clips_per_sequence, help="clips per sequence")
     p.add_argument("--clip-len", type=int, default=pr.clip_len)
     p.add_argument("--patches", type=int, default=pr.patches)
@@ -108,20 +108,22 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(p, a, given)
     if a.print_config:
         return print_config(cfg)
-    import torch
 
     from avio.eval.frontend import evaluate, protocol_dict
     from avio.learning.checkpoint import default_weights_path, read_metadata
     from avio.learning.flow_data import find_sequences
+    from avio.threads import set_threads
     from avio.vio.run import make_frontend
 
-    torch.set_num_threads(cfg.threads)
+    set_threads(cfg.threads)
     sequences = [s for d in cfg.data for s in find_sequences(d)]
     weights = Path(cfg.weights) if cfg.weights else default_weights_path()
     out: dict = {"data": [portable_path(s.root) for s in sequences],
                  "protocol": protocol_dict(cfg.protocol), "results": {}}
     if "learned" in cfg.frontend:
-        fe = make_frontend("learned", weights, cfg.iterations, input_size=cfg.input_size)
+        # every clip's edges are predicted once, from their own start: nothing to reuse
+        fe = make_frontend("learned", weights, cfg.iterations, input_size=cfg.input_size,
+                           edge_reuse_px=0.0)
         meta = read_metadata(weights)
         # a fine-tuned file's "steps" count its last phase only; "total_steps" all phases
         out["weights"] = {"path": portable_path(weights),

@@ -42,6 +42,8 @@ class OdometryEvalConfig:
     weights: str | None = None  # learned: None = the shipped weights
     iterations: int = 1  # learned: network calls per round
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
+    encoder_runtime: Literal["onnx", "torch"] = "onnx"  # learned: what runs the encoder
+    edge_reuse_px: float | None = None  # learned: None = the front end's default (2 px)
     start: int = 0  # first frame of every sequence
     max_frames: int | None = None
     out: str = "outputs/eval_odometry"  # folder for the trajectories
@@ -64,6 +66,7 @@ _KEYS = {
     "data": "data", "frontend": "frontend", "seeds": "seeds", "mode": "mode",
     "backend": "backend", "imu_bias": "imu_bias", "weights": "weights",
     "iterations": "iterations", "input_size": "input_size", "start": "start",
+    "encoder_runtime": "encoder_runtime", "edge_reuse_px": "edge_reuse_px",
     "max_frames": "max_frames", "out": "out", "json": "json", "threads": "threads",
     "patches": "tracking.patches_per_frame", "updates": "tracking.updates",
     "confidence_power": "tracking.confidence_power",
@@ -124,16 +127,16 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(p, a, given)
     if a.print_config:
         return print_config(cfg)
-    import torch
 
     from avio.config_io import config_to_dict
     from avio.data import open_sequence
     from avio.eval.odometry import evaluate_run, save_trajectory
     from avio.io_utils import atomic_write_text
+    from avio.threads import set_threads
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_inertial import VioConfig
 
-    torch.set_num_threads(cfg.threads)
+    set_threads(cfg.threads)
     rows = []
     labels = sequence_labels(list(cfg.data))
     runs = [(data, name, seed) for data in cfg.data for name in cfg.frontend
@@ -147,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
             learned = name == "learned"
             fe = make_frontend(name, cfg.weights if learned else None,
                                cfg.iterations if learned else 1, seq=seq,
-                               input_size=cfg.input_size if learned else None)
+                               input_size=cfg.input_size if learned else None,
+                               encoder_runtime=cfg.encoder_runtime,
+                               edge_reuse_px=cfg.edge_reuse_px if learned else None)
             if cfg.mode == "vio":
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
                                  backend=cfg.backend, imu_bias=cfg.imu_bias)

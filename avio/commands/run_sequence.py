@@ -76,9 +76,14 @@ def build_config(args: argparse.Namespace):  # noqa: ANN201 - VioConfig (lazy im
     return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, **track), **top)
 
 
+def _reused_fraction(frontend: object) -> float | None:
+    """Fraction of the predicted edges whose correlation was reused (learned front end)."""
+    cache = getattr(frontend, "edge_cache", None)
+    return cache.hits / cache.edges if cache is not None and cache.edges else None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    import torch
 
     from avio.config_io import config_to_dict, write_config_yaml
     from avio.data import open_sequence
@@ -87,13 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     from avio.eval.trajectory import Trajectory
     from avio.io_utils import atomic_write_text
     from avio.learning.bias_net import BiasNet
+    from avio.threads import set_threads
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_odometry import VoConfig
 
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     config = build_config(args)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
-                             input_size=args.input_size)
+                             input_size=args.input_size, encoder_runtime=args.encoder_runtime,
+                             edge_reuse_px=args.edge_reuse_px)
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
     if args.data is None:
         seed = DEFAULT_SEED if args.seed is None else args.seed
@@ -130,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "sequence": seq.summary(), "config": config_to_dict(config),
             "network_input_size": getattr(frontend, "input_size", None),
+            "encoder_runtime": getattr(frontend, "encoder_runtime", None),
+            "edge_reuse_px": getattr(frontend, "edge_reuse_px", None),
+            "edges_reused_frac": _reused_fraction(frontend),
             "tracking": {"frames": result["frames"], "timing": result["timing"],
                          "trajectory": str(traj_path)},
         }

@@ -19,12 +19,20 @@ import torch
 
 from avio.errors import ArgumentError, ConfigError
 from avio.frontend.edges import EdgeSet, PatchSet
+from avio.frontend.onnx_encoder import OnnxEncoder
 from avio.learning.checkpoint import default_weights_path, load_frontend
 from avio.learning.encoder import STRIDE, normalize_image
 from avio.learning.frontend_net import FrameFeatures, FrontendNet
 from avio.learning.patchify import gradient_score, select_centers
 
 CONF_EPS = 1e-4
+# "onnx": the encoder under ONNX Runtime (about 2x faster on a CPU, same numbers to ~2e-6);
+# "torch": the torch module itself
+ENCODER_RUNTIMES = ("onnx", "torch")
+# an edge whose start moved at most this many full-resolution pixels (per axis) since its
+# correlation was computed keeps that correlation: 76 % of the edges on MH_01, where most of
+# the rest are new (edges into the new frame, edges of its new patches); docs/speed.md
+DEFAULT_EDGE_REUSE_PX = 2.0
 
 
 class FeatureStore:
@@ -80,6 +88,42 @@ class FeatureStore:
         return FrameFeatures(self.pyramid, self.context)
 
 
+class EdgeCache:
+    """Per-edge features of earlier predictions, by (source slot, patch of that frame, target
+    slot), with the start they were computed at.
+
+    The predictor has no hidden state: an edge's own features depend only on its patch, target
+    frame and start, so an edge whose start moved less than a tolerance is not correlated again
+    (the messages between edges and the heads still run on every edge).
+    """
+
+    def __init__(self) -> None:
+        self.start: torch.Tensor | None = None  # (S, P, S, 2) feature px
+        self.x: torch.Tensor | None = None  # (S, P, S, dim)
+        self.valid: torch.Tensor | None = None  # (S, P, S) bool
+        self.hits = self.edges = 0
+
+    def fit(self, slots: int, patches: int, dim: int) -> None:
+        """Room for ``slots`` frames of ``patches`` patches (emptied when it must grow)."""
+        if self.valid is not None and self.valid.shape[0] >= slots and (
+                self.valid.shape[1] >= patches and self.x.shape[-1] == dim):
+            return
+        p = max(patches, 64)
+        self.start = torch.zeros((slots, p, slots, 2))
+        self.x = torch.zeros((slots, p, slots, dim))
+        self.valid = torch.zeros((slots, p, slots), dtype=torch.bool)
+
+    def forget_frame(self, slot: int) -> None:
+        """Drop every edge from or to ``slot`` (its frame left, or its patches changed)."""
+        if self.valid is not None and slot < self.valid.shape[0]:
+            self.valid[slot] = False
+            self.valid[:, :, slot] = False
+
+    def forget_source(self, slot: int) -> None:
+        if self.valid is not None and slot < self.valid.shape[0]:
+            self.valid[slot] = False
+
+
 class LearnedFrontend:
     """Wraps :class:`FrontendNet` with per-frame feature caching and pixel-scale conversion."""
 
@@ -91,9 +135,22 @@ class LearnedFrontend:
 
     def __init__(self, net: FrontendNet | None = None, weights: str | Path | None = None,
                  image_size: tuple[int, int] | None = None, iterations: int = 1,
-                 max_input_size: tuple[int, int] | None = None) -> None:
+                 max_input_size: tuple[int, int] | None = None,
+                 encoder_runtime: str = "onnx",
+                 edge_reuse_px: float = DEFAULT_EDGE_REUSE_PX) -> None:
+        if encoder_runtime not in ENCODER_RUNTIMES:
+            raise ConfigError(f"encoder runtime {encoder_runtime!r}; choose from "
+                              f"{list(ENCODER_RUNTIMES)}")
         self.net = net if net is not None else load_frontend(weights or default_weights_path())
         self.net.eval()
+        self.encoder_runtime = encoder_runtime
+        if not edge_reuse_px >= 0:
+            raise ConfigError(f"edge_reuse_px must be >= 0, got {edge_reuse_px}")
+        # an edge whose start moved at most this (full-resolution px, per axis) since its
+        # correlation was computed keeps that correlation (0: always recompute)
+        self.edge_reuse_px = float(edge_reuse_px)
+        self.edge_cache = EdgeCache()
+        self._onnx: OnnxEncoder | None = None
         cfg = self.net.config
         self.max_input_size = tuple(max_input_size or (cfg.input_width, cfg.input_height))
         if min(self.max_input_size) < 4 * STRIDE:
@@ -133,12 +190,23 @@ class LearnedFrontend:
             image = cv2.resize(image, self.input_size, interpolation=cv2.INTER_AREA)
         x = torch.from_numpy(np.ascontiguousarray(image))[None]
         with torch.no_grad():
-            f = self.net.encode(x)
+            f = self._encode(x)
             score = gradient_score(normalize_image(x))[0]
         self.store.add(int(frame_id), [p[0] for p in f.pyramid], f.context[0], score)
         self._patch_cache.pop(int(frame_id), None)
+        self.edge_cache.forget_frame(self.store.slot[int(frame_id)])
+
+    def _encode(self, x: torch.Tensor) -> FrameFeatures:
+        """The frozen encoder on (1,H,W) uint8, by the chosen runtime (exported on first use)."""
+        if self.encoder_runtime == "torch":
+            return self.net.encode(x)
+        if self._onnx is None:  # exported on the first frame (~0.4 s), not by every import
+            self._onnx = OnnxEncoder(self.net)
+        return self._onnx(x)
 
     def remove_frame(self, frame_id: int) -> None:
+        if int(frame_id) in self.store:
+            self.edge_cache.forget_frame(self.store.slot[int(frame_id)])
         self.store.remove(int(frame_id))
         self._patch_cache.pop(int(frame_id), None)
 
@@ -150,10 +218,13 @@ class LearnedFrontend:
         return centers / self._scale()
 
     def _patch_features(self, patches: PatchSet, slot: torch.Tensor, scale: torch.Tensor,
-                        feats: FrameFeatures) -> tuple[torch.Tensor, torch.Tensor]:
-        """Matching patches and context of ``patches``, sampled once per frame and patch set:
-        a frame whose patch centres did not change since the last call reuses them."""
+                        feats: FrameFeatures
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Matching patches and context of ``patches``, sampled once per frame and patch set
+        (a frame whose patch centres did not change since the last call reuses them), and each
+        patch's index among its frame's patches."""
         gmap = ctx = None
+        local = torch.empty(len(patches), dtype=torch.long)
         for fid in torch.unique(patches.frame).tolist():
             sel = (patches.frame == fid).nonzero(as_tuple=True)[0]
             centers = patches.uv[sel].float() * scale
@@ -161,11 +232,38 @@ class LearnedFrontend:
             if hit is None or hit[0].shape != centers.shape or not torch.equal(hit[0], centers):
                 g, c = self.net.patch_features(feats, slot[sel], centers)
                 hit = self._patch_cache[fid] = (centers, g, c)
+                self.edge_cache.forget_source(self.store.slot[fid])
             if gmap is None:
                 gmap = hit[1].new_empty((len(patches), *hit[1].shape[1:]))
                 ctx = hit[2].new_empty((len(patches), *hit[2].shape[1:]))
             gmap[sel], ctx[sel] = hit[1], hit[2]
-        return gmap, ctx
+            local[sel] = torch.arange(len(sel))
+        return gmap, ctx, local
+
+    def _predict_reusing(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
+                         pf: torch.Tensor, local: torch.Tensor, edge_patch: torch.Tensor,
+                         dst: torch.Tensor, coords: torch.Tensor, rank: torch.Tensor,
+                         scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One prediction where edges whose start barely moved keep their cached features; the
+        targets of those are their cached start + the new delta."""
+        cache, net = self.edge_cache, self.net
+        cache.fit(self.store.capacity, int(local.max()) + 1, net.update.norm.normalized_shape[0])
+        src, loc = pf[edge_patch], local[edge_patch]
+        old = cache.start[src, loc, dst]
+        hit = cache.valid[src, loc, dst] & (
+            (old - coords).abs() <= self.edge_reuse_px * scale).all(-1)
+        miss = (~hit).nonzero(as_tuple=True)[0]
+        x = cache.x[src, loc, dst]
+        start = torch.where(hit[:, None], old, coords)
+        if miss.numel():
+            x[miss] = net.embed_edges(feats, gmap, ctx, edge_patch[miss], dst[miss],
+                                      coords[miss])
+            m = (src[miss], loc[miss], dst[miss])
+            cache.start[m], cache.x[m], cache.valid[m] = coords[miss], x[miss], True
+        cache.hits += int(hit.sum())
+        cache.edges += int(hit.numel())
+        delta, conf = net.refine_edges(x, pf, edge_patch, dst, rank)
+        return start + delta, conf
 
     def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                 init_uv: torch.Tensor, iterations: int | None = None) -> EdgeSet:
@@ -183,9 +281,13 @@ class LearnedFrontend:
         s = self._scale()
         with torch.no_grad():
             feats = self.store.features()
-            gmap, ctx = self._patch_features(patches, pf, s, feats)
+            gmap, ctx, local = self._patch_features(patches, pf, s, feats)
             coords = init_uv.float() * s
             conf = torch.full_like(coords, 0.5)
+            if iters == 1 and self.edge_reuse_px > 0 and len(edge_patch):
+                coords, conf = self._predict_reusing(feats, gmap, ctx, pf, local, edge_patch,
+                                                     dst, coords, rank, s)
+                iters = 0
             for _ in range(iters):
                 delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords,
                                                rank)

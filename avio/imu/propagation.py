@@ -1,8 +1,9 @@
 """IMU propagation of one navigation state over a stretch of raw samples.
 
 Used to predict the state at a new frame from the last optimised one (initial matches, the
-initialiser's checks). The samples are preintegrated at the given bias with
-``avio.imu.preintegration`` (GTSAM's numbers) and composed with the state as GTSAM's
+initialiser's checks). The samples are preintegrated at the given bias as
+``avio.imu.preintegration``'s tangent scheme does (GTSAM's numbers; the mean only, in numpy,
+since a frame needs no covariance) and composed with the state as GTSAM's
 ``PreintegratedImuMeasurements.predict`` does without Coriolis terms:
 
     R_j = R_i dR,   p_j = p_i + v_i T + g T^2 / 2 + R_i dp,   v_j = v_i + g T + R_i dv.
@@ -11,11 +12,10 @@ initialiser's checks). The samples are preintegrated at the given bias with
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
-from avio.imu.preintegration import preintegrate_samples
+from avio.geometry.so3_np import so3_exp
 
 
 def _vec3(x: np.ndarray, name: str) -> np.ndarray:
@@ -54,15 +54,36 @@ def propagate(
         return R.copy(), p.copy(), v.copy()
     if np.any(np.diff(samples.t_ns) <= 0):
         raise ConfigError("IMU timestamps must be strictly increasing")
-    pre = preintegrate_samples(
-        [samples],
-        torch.as_tensor(ba[None], dtype=torch.float64),
-        torch.as_tensor(bg[None], dtype=torch.float64),
-        params,
-    )
-    T = float(pre.dt[0])
-    dR = pre.dR[0].numpy()
-    dp = pre.dp[0].numpy()
-    dv = pre.dv[0].numpy()
+    dR, dp, dv, T = _preintegrated_mean(samples, ba, bg)
     g = params.gravity_vector
     return R @ dR, p + v * T + 0.5 * g * T * T + R @ dp, v + g * T + R @ dv
+
+
+def _jr_inv_apply(theta: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Jr(theta)^-1 w, with the Taylor threshold of ``avio.imu.preintegration``."""
+    th2 = float(theta @ theta)
+    if th2 < 1e-8:
+        c = 1.0 / 12 + th2 / 720 + th2 * th2 / 30240
+    else:
+        th = np.sqrt(th2)
+        c = 1 / th2 - (1 + np.cos(th)) / (2 * th * np.sin(th))
+    cr = np.cross(theta, w)
+    return w + 0.5 * cr + c * np.cross(theta, cr)
+
+
+def _preintegrated_mean(samples: ImuSamples, ba: np.ndarray, bg: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """GTSAM's tangent preintegration (dR, dp, dv, T) without covariance or bias Jacobians:
+    the numbers of ``avio.imu.preintegration.preintegrate`` in a tenth of a millisecond per
+    frame interval instead of ~10 ms of small torch operations."""
+    h = np.diff(samples.t_ns).astype(np.float64) * 1e-9
+    a = samples.acc[:-1] - ba
+    w = samples.gyro[:-1] - bg
+    theta = np.zeros(3)
+    dp, dv = np.zeros(3), np.zeros(3)
+    for k in range(h.shape[0]):
+        a_nav = so3_exp(theta) @ a[k]
+        dp += dv * h[k] + 0.5 * a_nav * h[k] * h[k]
+        dv += a_nav * h[k]
+        theta = theta + _jr_inv_apply(theta, w[k]) * h[k]
+    return so3_exp(theta), dp, dv, float(h.sum())

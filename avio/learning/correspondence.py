@@ -192,7 +192,16 @@ class CorrespondencePredictor(nn.Module):
                 edge_src: torch.Tensor, edge_dst: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """``corr`` (E,corr_dim), ``context`` (E,context_dim) of each edge's patch; frame ids."""
-        x = self.norm(self.context(context) + self.corr_mlp(corr))
+        return self.refine(self.embed(corr, context), edge_patch, edge_src, edge_dst)
+
+    def embed(self, corr: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """Each edge's own features (E,dim), before any message between edges: the part a
+        caller may keep for an edge whose correlation did not change."""
+        return self.norm(self.context(context) + self.corr_mlp(corr))
+
+    def refine(self, x: torch.Tensor, edge_patch: torch.Tensor, edge_src: torch.Tensor,
+               edge_dst: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Messages between the edges of a patch and of a frame pair, then the heads."""
         ip, inx = neighbor_edges(edge_patch, edge_dst)
         zero = x.new_zeros(1, x.shape[1])
         xp = torch.cat([x, zero])  # index -1 reads the zero row

@@ -114,9 +114,23 @@ class FrontendNet(nn.Module):
         Frame indices address ``feats``; ``frame_rank`` (F,) maps them to time order (the
         predictor links edges to the previous and next frame), identity when None.
         """
+        x = self.embed_edges(feats, gmap, ctx, edge_patch, edge_dst, coords)
+        return self.refine_edges(x, patch_frame, edge_patch, edge_dst, frame_rank)
+
+    def embed_edges(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
+                    edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor
+                    ) -> torch.Tensor:
+        """Per-edge features (E,dim) from the correlation at ``coords``: the costly part, which
+        depends on nothing but the edge's own patch, target frame and start."""
         corr = correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords,
                            self.config.corr_radius, self.config.patch_radius)
+        return self.update.embed(corr, ctx[edge_patch])
+
+    def refine_edges(self, x: torch.Tensor, patch_frame: torch.Tensor, edge_patch: torch.Tensor,
+                     edge_dst: torch.Tensor, frame_rank: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flow delta and confidence of edges with features ``x`` (see :meth:`predict`)."""
         src, dst = patch_frame[edge_patch], edge_dst
         if frame_rank is not None:
             src, dst = frame_rank[src], frame_rank[dst]
-        return self.update(corr, ctx[edge_patch], edge_patch, src, dst)
+        return self.update.refine(x, edge_patch, src, dst)

@@ -21,17 +21,23 @@ FRONTENDS = ("learned", "klt")
 
 def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
                   seq: Sequence | None = None,
-                  input_size: tuple[int, int] | None = None) -> Frontend:
+                  input_size: tuple[int, int] | None = None, encoder_runtime: str = "onnx",
+                  edge_reuse_px: float | None = None) -> Frontend:
     """The front end called ``name``: ``learned`` (shipped or given weights, at most
-    ``input_size`` pixels seen by the network), ``klt``, or ``oracle`` (exact matches from the
-    ground truth of ``seq``, synthetic data only)."""
+    ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime``, an
+    edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the front
+    end's default), ``klt``, or ``oracle`` (exact matches from the ground truth of ``seq``,
+    synthetic data only)."""
     if name == "learned":
-        from avio.frontend.learned import LearnedFrontend
+        from avio.frontend.learned import DEFAULT_EDGE_REUSE_PX, LearnedFrontend
 
-        return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size)
-    if weights is not None or iterations != 1 or input_size is not None:
-        raise ConfigError("--weights, --iterations and --input-size apply to the learned front "
-                          "end only")
+        reuse = DEFAULT_EDGE_REUSE_PX if edge_reuse_px is None else edge_reuse_px
+        return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
+                               encoder_runtime=encoder_runtime, edge_reuse_px=reuse)
+    if (weights is not None or iterations != 1 or input_size is not None
+            or edge_reuse_px is not None):
+        raise ConfigError("--weights, --iterations, --input-size and --edge-reuse-px apply to "
+                          "the learned front end only")
     if name == "klt":
         from avio.frontend.klt import KltFrontend
 

@@ -84,7 +84,8 @@ class VioConfig:
     still_flow_px: float = 1.0  # median image motion across the window below this: at rest
     zero_velocity_sigma: float = 0.01  # m/s
     # gauge of a fresh window (no marginalisation prior yet)
-    first_rot_sigma: float = 1e-3
+    first_rot_sigma: float = 1e-3  # with first_tilt_sigma set: the yaw (about world z) only
+    first_tilt_sigma: float | None = None  # roll and pitch; None: first_rot_sigma
     first_trans_sigma: float = 1e-3
     first_vel_sigma: float = 0.1
     # What holds the window when its oldest keyframe leaves. "anchor" (default): priors on the
@@ -162,6 +163,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.solve_cfg = SolveConfig(
             mode=self.vcfg.solve_mode, iters=self.vcfg.ba_iters, damping=self.vcfg.damping,
             first_rot_sigma=self.vcfg.first_rot_sigma,
+            first_tilt_sigma=self.vcfg.first_tilt_sigma,
             first_trans_sigma=self.vcfg.first_trans_sigma,
             first_vel_sigma=self.vcfg.first_vel_sigma,
             zero_velocity_sigma=self.vcfg.zero_velocity_sigma)

@@ -9,6 +9,8 @@ json: outputs/eval_odometry_mh01.json
 weights: null            # null: the shipped weights
 iterations: 1
 input_size: null         # null: the weights' own (376x240)
+encoder_runtime: torch   # the table predates the ONNX encoder and edge reuse (docs/speed.md)
+edge_reuse_px: 0.0
 start: 0
 max_frames: null
 out: outputs/eval_odometry
