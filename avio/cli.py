@@ -14,7 +14,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 from avio.errors import AvioError
 from avio.io_utils import atomic_write_text
@@ -23,6 +23,8 @@ _UNSET = object()
 
 if TYPE_CHECKING:  # the scripts' --help stays free of the torch import
     from avio.vio.visual_odometry import VoConfig
+
+T = TypeVar("T")
 
 
 def run_main(main: Callable[[], int]) -> int:
@@ -62,6 +64,14 @@ def parse_given(parser: argparse.ArgumentParser, argv: list[str] | None
     probe = argparse.Namespace(**{k: _UNSET for k in vars(args)})
     parser.parse_args(argv, namespace=probe)  # defaults are not applied over set attributes
     return args, {k for k, v in vars(probe).items() if v is not _UNSET}
+
+
+def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None,
+                 config_from_args: Callable[[argparse.ArgumentParser, argparse.Namespace,
+                                             set[str]], T]) -> tuple[T, argparse.Namespace]:
+    """A script's config (its ``--config`` file, then the options given) and the options."""
+    args, given = parse_given(parser, argv)
+    return config_from_args(parser, args, given), args
 
 
 def print_config(config: object) -> int:

@@ -300,6 +300,7 @@ def test_pretrain_phase_configs_match_the_shipped_lineage() -> None:
 
 
 def test_scripts_take_a_config_and_flags_override_it() -> None:
+    from avio.cli import parse_given
     from avio.commands import eval_frontend, make_synthetic, pretrain
 
     cfg = pretrain.parse_args(["--config", str(REPO / "configs/pretrain/phase9.yaml"),
@@ -309,7 +310,7 @@ def test_scripts_take_a_config_and_flags_override_it() -> None:
     plain = pretrain.parse_args(["--data", "d", "--out", "o", "--updates", "4", "--ba", "off"])
     assert plain.settings.n_updates == 4 and not plain.settings.use_ba and plain.threads == 1
     p = eval_frontend.build_parser()
-    a, given = eval_frontend.parse_given(p, ["--config",
+    a, given = parse_given(p, ["--config",
                                              str(REPO / "configs/eval/frontend_synth_eval.yaml"),
                                              "--frontend", "both", "--patches", "12"])
     ev = eval_frontend.config_from_args(p, a, given)
@@ -322,13 +323,13 @@ def test_scripts_take_a_config_and_flags_override_it() -> None:
     from avio.commands import eval_odometry
 
     p = eval_odometry.build_parser()
-    a, given = eval_odometry.parse_given(p, [
+    a, given = parse_given(p, [
         "--config", str(REPO / "configs/eval/odometry_learned.yaml"), "--seeds", "3",
         "--patches", "32", "--mode", "vio"])
     od = eval_odometry.config_from_args(p, a, given)
     assert od.seeds == (3,) and od.tracking.patches_per_frame == 32 and od.mode == "vio"
     assert len(od.data) == 9 and od.frontend == ("learned",) and od.threads == 2
-    a, given = eval_odometry.parse_given(p, ["--data", "d", "--edge-frame-radius", "3"])
+    a, given = parse_given(p, ["--data", "d", "--edge-frame-radius", "3"])
     plain = eval_odometry.config_from_args(p, a, given)
     assert plain.frontend == ("learned", "klt") and plain.tracking.edge_frame_radius == 3
     assert plain.tracking == dataclasses.replace(VoConfig(), edge_frame_radius=3)

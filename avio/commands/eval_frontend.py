@@ -16,7 +16,7 @@ from avio.cli import (
     add_config_args,
     add_learned_frontend_args,
     emit_json,
-    parse_given,
+    parse_config,
     print_config,
     run_main,
 )
@@ -103,9 +103,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, given: s
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = build_parser()
-    a, given = parse_given(p, argv)
-    cfg = config_from_args(p, a, given)
+    cfg, a = parse_config(build_parser(), argv, config_from_args)
     if a.print_config:
         return print_config(cfg)
 

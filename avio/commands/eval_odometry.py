@@ -22,7 +22,12 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from avio.cli import add_config_args, add_learned_frontend_args, parse_given, print_config
+from avio.cli import (
+    add_config_args,
+    add_learned_frontend_args,
+    parse_config,
+    print_config,
+)
 from avio.errors import ConfigError
 from avio.vio.visual_odometry import VoConfig
 
@@ -122,9 +127,7 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, given: s
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = build_parser()
-    a, given = parse_given(p, argv)
-    cfg = config_from_args(p, a, given)
+    cfg, a = parse_config(build_parser(), argv, config_from_args)
     if a.print_config:
         return print_config(cfg)
 

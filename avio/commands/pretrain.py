@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 import sys
 
-from avio.cli import add_config_args, emit_json, parse_given, print_config, run_main
+from avio.cli import add_config_args, emit_json, parse_config, parse_given, print_config, run_main
 from avio.config_io import load_config
 from avio.learning.edge_problem import Perturbation, TrainSettings
 from avio.learning.pretrain import PretrainConfig, run_pretraining
@@ -99,9 +99,7 @@ def parse_args(argv: list[str] | None = None) -> PretrainConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = build_parser()
-    a, given = parse_given(p, argv)
-    cfg = config_from_args(p, a, given)
+    cfg, a = parse_config(build_parser(), argv, config_from_args)
     if a.print_config:
         return print_config(cfg)
     metrics = run_pretraining(cfg)
