@@ -11,6 +11,7 @@ import torch
 from avio.data.imu_interp import imu_between
 from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
+from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.geometry.so3_np import so3_exp, so3_log
 from avio.imu.propagation import propagate
 from avio.vio.alignment import align_visual_inertial
@@ -40,42 +41,16 @@ def _one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(n)
 
 
-class _Trajectory:
-    """Exciting smooth motion: sums of sines, accelerations of a few m/s^2, rotations of
-    ~0.3 rad, R(t) = R0 Exp(sinusoidal angles); analytic position, velocity, acceleration."""
-
-    def __init__(self, seed: int, moving: bool = True, rotating: bool = True) -> None:
-        rng = np.random.default_rng(seed)
-        self.amp = rng.uniform(0.3, 0.6, 3) if moving else np.zeros(3)
-        self.freq = rng.uniform(1.5, 2.5, 3)
-        self.phase = rng.uniform(0, 2 * np.pi, 3)
-        self.rot_amp = rng.uniform(0.2, 0.4, 3) if rotating else np.zeros(3)
-        self.rot_freq = rng.uniform(0.8, 1.5, 3)
-        self.rot_phase = rng.uniform(0, 2 * np.pi, 3)
-        self.R0 = so3_exp(rng.normal(0, 1.0, 3))
-
-    def position(self, t: np.ndarray) -> np.ndarray:
-        return self.amp * np.sin(self.freq * t[:, None] + self.phase)
-
-    def velocity(self, t: np.ndarray) -> np.ndarray:
-        return self.amp * self.freq * np.cos(self.freq * t[:, None] + self.phase)
-
-    def acceleration(self, t: np.ndarray) -> np.ndarray:
-        return -self.amp * self.freq**2 * np.sin(self.freq * t[:, None] + self.phase)
-
-    def rotation(self, t: np.ndarray) -> np.ndarray:
-        return self.R0 @ so3_exp(self.rot_amp * np.sin(self.rot_freq * t[:, None]
-                                                       + self.rot_phase))
-
-    def gyro(self, t: np.ndarray, h: float = 1e-5) -> np.ndarray:
-        """Body rate by a central difference of R (error ~h^2, rounding ~1e-11 rad/s)."""
-        Ra, Rb = self.rotation(t - h / 2), self.rotation(t + h / 2)
-        return so3_log(np.swapaxes(Ra, -1, -2) @ Rb) / h
-
-    def specific_force(self, t: np.ndarray) -> np.ndarray:
-        """R^T (a - g), g = (0, 0, -G)."""
-        f_w = self.acceleration(t) - np.array([0.0, 0.0, -G])
-        return (np.swapaxes(self.rotation(t), -1, -2) @ f_w[..., None])[..., 0]
+def _trajectory(seed: int, moving: bool = True, rotating: bool = True) -> SmoothTrajectory:
+    """Exciting smooth motion: accelerations of a few m/s^2, rotations of ~0.3 rad about a
+    random R0."""
+    rng = np.random.default_rng(seed)
+    amp = rng.uniform(0.3, 0.6, 3) if moving else np.zeros(3)
+    freq, phase = rng.uniform(1.5, 2.5, 3), rng.uniform(0, 2 * np.pi, 3)
+    rot_amp = rng.uniform(0.2, 0.4, 3) if rotating else np.zeros(3)
+    rot_freq, rot_phase = rng.uniform(0.8, 1.5, 3), rng.uniform(0, 2 * np.pi, 3)
+    return SmoothTrajectory(amp, freq, phase, rot_amp, rot_freq, rot_phase,
+                            so3_exp(rng.normal(0, 1.0, 3)))
 
 
 def _make_case(seed: int = 0, n_frames: int = 15, acc_noise: float = 0.0, gyro_noise: float = 0.0,
@@ -84,14 +59,14 @@ def _make_case(seed: int = 0, n_frames: int = 15, acc_noise: float = 0.0, gyro_n
     """Ground truth, 200 Hz IMU (midpoint values, zero-order hold exact to 2nd order), visual
     poses = truth under an arbitrary similarity with ``vis_scale`` on the camera centres."""
     rng = np.random.default_rng(seed + 1000)
-    tr = _Trajectory(seed, moving, rotating)
+    tr = _trajectory(seed, moving, rotating)
     gaps = rng.integers(1, 4, n_frames - 1) * FRAME_STEP  # 0.05-0.15 s between keyframes
     k_frames = 20 + np.r_[0, np.cumsum(gaps)]
     n_imu = k_frames[-1] + 20
     t_imu_ns = np.arange(n_imu, dtype=np.int64) * IMU_DT_NS
     t0 = rng.uniform(0, 10)  # start of the analytic time
     mid = t0 + (t_imu_ns * 1e-9 + 0.5 * IMU_DT_NS * 1e-9)
-    acc = tr.specific_force(mid) + (0.0 if bias_acc is None else bias_acc)
+    acc = tr.specific_force(mid, G) + (0.0 if bias_acc is None else bias_acc)
     gyro = tr.gyro(mid) + BG
     acc = acc + rng.normal(0, acc_noise / np.sqrt(IMU_DT_NS * 1e-9), acc.shape)
     gyro = gyro + rng.normal(0, gyro_noise / np.sqrt(IMU_DT_NS * 1e-9), gyro.shape)

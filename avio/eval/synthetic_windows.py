@@ -51,15 +51,26 @@ PRESETS = {
 
 
 class SmoothTrajectory:
-    """p(t), v(t), a(t) sums of sines and R(t) = R0 Exp(sinusoidal angles), body x looking +x."""
+    """p(t), v(t), a(t) sums of sines and R(t) = R0 Exp(sinusoidal angles), body x looking +x.
 
-    def __init__(self, rng: np.random.Generator) -> None:
-        self.amp = rng.uniform(0.2, 0.8, 3) * np.array([0.5, 1.0, 0.4])
-        self.freq = rng.uniform(0.4, 1.0, 3)
-        self.phase = rng.uniform(0, 2 * np.pi, 3)
-        self.rot_amp = rng.uniform(0.05, 0.15, 3)
-        self.rot_freq = rng.uniform(0.3, 0.9, 3)
-        self.rot_phase = rng.uniform(0, 2 * np.pi, 3)
+    The per-axis amplitudes, frequencies (rad/s) and phases are given; :meth:`random` draws the
+    gentle motion of the synthetic windows (the tests draw more exciting ones).
+    """
+
+    def __init__(self, amp: np.ndarray, freq: np.ndarray, phase: np.ndarray,
+                 rot_amp: np.ndarray, rot_freq: np.ndarray, rot_phase: np.ndarray,
+                 R0: np.ndarray | None = None) -> None:
+        self.amp, self.freq, self.phase = amp, freq, phase
+        self.rot_amp, self.rot_freq, self.rot_phase = rot_amp, rot_freq, rot_phase
+        self.R0 = np.eye(3) if R0 is None else R0
+
+    @classmethod
+    def random(cls, rng: np.random.Generator) -> SmoothTrajectory:
+        """Positions within ~0.8 m, rotations within ~0.15 rad, periods of 6-16 s."""
+        amp = rng.uniform(0.2, 0.8, 3) * np.array([0.5, 1.0, 0.4])
+        freq, phase = rng.uniform(0.4, 1.0, 3), rng.uniform(0, 2 * np.pi, 3)
+        rot_amp, rot_freq = rng.uniform(0.05, 0.15, 3), rng.uniform(0.3, 0.9, 3)
+        return cls(amp, freq, phase, rot_amp, rot_freq, rng.uniform(0, 2 * np.pi, 3))
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """World position (N, 3)."""
@@ -75,7 +86,8 @@ class SmoothTrajectory:
 
     def rotation(self, t: np.ndarray) -> np.ndarray:
         """R_wb (N, 3, 3)."""
-        return so3_exp(self.rot_amp * np.sin(self.rot_freq * t[:, None] + self.rot_phase))
+        return self.R0 @ so3_exp(self.rot_amp * np.sin(self.rot_freq * t[:, None]
+                                                       + self.rot_phase))
 
     def gyro(self, t: np.ndarray, h: float = 1e-5) -> np.ndarray:
         """Body angular rate (N, 3) by a central difference of the rotation (error ~ h^2)."""
@@ -104,7 +116,7 @@ def make_synthetic_window(
     p = PRESETS[preset] if isinstance(preset, str) else preset
     imu = imu or ImuConfig()
     K = p.n_frames
-    traj = SmoothTrajectory(rng)
+    traj = SmoothTrajectory.random(rng)
     t0 = rng.uniform(0, 20)
     t_kf = t0 + frame_spacing_s * np.arange(K)
     R_gt, t_gt, v_gt = traj.rotation(t_kf), traj.position(t_kf), traj.velocity(t_kf)
@@ -195,7 +207,7 @@ def ground_truth_of(seed: int, preset: str | WindowPreset = "cpu",
     """True keyframe poses (R_wb, t_wb) of ``make_synthetic_window(seed, preset, ...)``."""
     rng = np.random.default_rng(seed)
     p = PRESETS[preset] if isinstance(preset, str) else preset
-    traj = SmoothTrajectory(rng)
+    traj = SmoothTrajectory.random(rng)
     t_kf = rng.uniform(0, 20) + frame_spacing_s * np.arange(p.n_frames)
     return traj.rotation(t_kf), traj.position(t_kf)
 
