@@ -287,11 +287,11 @@ class LearnedFrontend:
             if iters == 1 and self.edge_reuse_px > 0 and len(edge_patch):
                 coords, conf = self._predict_reusing(feats, gmap, ctx, pf, local, edge_patch,
                                                      dst, coords, rank, s)
-                iters = 0
-            for _ in range(iters):
-                delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords,
-                                               rank)
-                coords = coords + delta
+            else:
+                for _ in range(iters):
+                    delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst,
+                                                   coords, rank)
+                    coords = coords + delta
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv.dtype),
                        conf.to(init_uv.dtype))
