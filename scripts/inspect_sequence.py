@@ -13,6 +13,7 @@ import sys
 import _bootstrap  # noqa: F401
 
 from avio.data import open_sequence
+from avio.data.sequence import DEFAULT_MAX_IMU_GAP_S
 from avio.errors import AvioError
 from avio.io_utils import atomic_write_text
 
@@ -35,7 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--groundtruth", help="ground truth: ASL data.csv or TUM .txt")
     ap.add_argument("--imu-calib", help="IMU noise YAML (default: found beside the data)")
     ap.add_argument("--resize", type=parse_size, help="output size WIDTHxHEIGHT")
-    ap.add_argument("--max-imu-gap", type=float, default=0.05, help="seconds (default 0.05)")
+    ap.add_argument("--max-imu-gap", type=float, default=DEFAULT_MAX_IMU_GAP_S,
+                    help="IMU gaps up to this many seconds are bridged, longer ones are an "
+                         "error (default %(default)s)")
     ap.add_argument("--json", nargs="?", const="-", metavar="PATH",
                     help="print one JSON object; with PATH write it there instead")
     args = ap.parse_args(argv)
@@ -74,7 +77,8 @@ def format_summary(info: dict) -> str:
     lines = [
         f"sequence     {info['path']}",
         f"frames       {info['frames']} over {info['duration_s']:.2f} s "
-        f"({info['frames_outside_imu']} outside the IMU span dropped)",
+        f"({info['frames_outside_imu']} outside the IMU span dropped, "
+        f"{info['frames_skipped']} with an unusable image skipped)",
         f"camera       {info['camera_hz']:.3f} Hz, {info['camera_model']} {rw}x{rh} "
         f"-> pinhole {w}x{h} (fx {fx:.2f} fy {fy:.2f} cx {cx:.2f} cy {cy:.2f})",
         f"calibration  {info['calibration']}",

@@ -6,6 +6,7 @@ fails here with import-linter's report naming the offending import lines.
 
 from __future__ import annotations
 
+import logging
 import sys
 
 import pytest
@@ -27,5 +28,11 @@ def test_import_contracts_are_kept(capsys: pytest.CaptureFixture[str],
                                    monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(REPO)
     monkeypatch.setattr(sys, "path", list(sys.path))  # lint_imports prepends the working dir
-    status = lint_imports(str(PYPROJECT), no_cache=True, no_logo=True)
+    enabled = [lg for lg in logging.Logger.manager.loggerDict.values()
+               if isinstance(lg, logging.Logger) and not lg.disabled]
+    try:
+        status = lint_imports(str(PYPROJECT), no_cache=True, no_logo=True)
+    finally:  # it configures logging with disable_existing_loggers: avio's warnings must stay
+        for lg in enabled:
+            lg.disabled = False
     assert status == 0, capsys.readouterr().out

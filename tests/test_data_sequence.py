@@ -171,8 +171,14 @@ def test_missing_image_file(tmp_path: Path) -> None:
 def test_corrupt_png(tmp_path: Path) -> None:
     root = make_asl(tmp_path / "s", n_frames=4)
     victim = root / "mav0" / "cam0" / "data" / f"{T0_NS + FRAME_DT_NS}.png"
-    victim.write_bytes(victim.read_bytes()[:40])  # truncated
+    good = victim.read_bytes()
+    victim.write_bytes(good[:40])  # truncated: found at opening, 1 of 4 is too many to skip
+    with pytest.raises(ImageError, match="truncated") as info:
+        open_sequence(root)
+    assert info.value.path == victim
+    victim.write_bytes(good)
     seq = open_sequence(root)
+    victim.write_bytes(good[:40])  # broken after opening: the frame read is the error
     seq.frame(0)
     with pytest.raises(ImageError, match="corrupt") as info:
         seq.frame(1)
@@ -182,6 +188,64 @@ def test_corrupt_png(tmp_path: Path) -> None:
     victim.write_bytes(b"")  # empty file
     with pytest.raises(ImageError, match="corrupt"):
         seq.frame(1)
+
+
+def _image(root: Path, k: int) -> Path:
+    return root / "mav0" / "cam0" / "data" / f"{T0_NS + k * FRAME_DT_NS}.png"
+
+
+def test_isolated_bad_images_are_skipped_with_a_warning(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    root = make_asl(tmp_path / "s", n_frames=60)
+    _image(root, 10).unlink()  # missing
+    _image(root, 20).write_bytes(_image(root, 20).read_bytes()[:-30])  # truncated
+    data = bytearray(_image(root, 30).read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte: a checksum mismatch
+    _image(root, 30).write_bytes(bytes(data))
+    with caplog.at_level("WARNING", logger="avio.data"):
+        seq = open_sequence(root)
+    assert len(seq) == 57 and seq.summary()["frames_skipped"] == 3
+    kept = set(seq.frame_times_ns.tolist())
+    assert not kept & {T0_NS + k * FRAME_DT_NS for k in (10, 20, 30)}
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3 and all(m.startswith("warning: ") for m in lines)
+    assert "not found" in lines[0] and "truncated" in lines[1] and "checksum" in lines[2]
+    f = seq.frame(10)  # the frame after the gap brings the IMU of both intervals
+    assert f.imu.t_ns[0] == T0_NS + 9 * FRAME_DT_NS and f.imu.t_ns[-1] == T0_NS + 11 * FRAME_DT_NS
+    assert len(open_sequence(root, start=50)) == 7  # skipped frames are not counted by start
+
+
+def test_too_many_bad_images_in_a_row_are_an_error(tmp_path: Path) -> None:
+    root = make_asl(tmp_path / "s", n_frames=100)
+    for k in range(40, 44):
+        _image(root, k).unlink()
+    with pytest.raises(ImageError, match="4 in a row") as info:
+        open_sequence(root)
+    assert info.value.path == _image(root, 40)
+
+
+def test_calibration_resolution_mismatch(tmp_path: Path) -> None:
+    root = make_asl(tmp_path / "s", n_frames=40)
+    cv2.imwrite(str(_image(root, 5)), np.zeros((10, 10), np.uint8))  # one odd image: skipped
+    assert len(open_sequence(root)) == 39
+    p = root / "mav0" / "cam0" / "sensor.yaml"
+    p.write_text(p.read_text().replace("resolution: [64, 48]", "resolution: [640, 480]"))
+    with pytest.raises(CalibrationError, match="640x480 does not match .* 64x48") as info:
+        open_sequence(root)
+    assert info.value.path == p
+
+
+def test_repeated_frame_timestamp_is_dropped(tmp_path: Path,
+                                             caplog: pytest.LogCaptureFixture) -> None:
+    root = make_asl(tmp_path / "s", n_frames=6)
+    csv = root / "mav0" / "cam0" / "data.csv"
+    lines = csv.read_text().splitlines()
+    lines[3] = lines[2].split(",")[0] + "," + lines[3].split(",")[1]  # entry 3 repeats entry 2
+    csv.write_text("\n".join(lines) + "\n")
+    with caplog.at_level("WARNING", logger="avio.data"):
+        seq = open_sequence(root)
+    assert len(seq) == 5 and np.all(np.diff(seq.frame_times_ns) > 0)
+    assert "repeating the previous timestamp" in caplog.text and str(csv) in caplog.text
 
 
 def test_image_path_is_a_folder(tmp_path: Path) -> None:
@@ -217,10 +281,40 @@ def test_imu_timestamps_not_increasing(tmp_path: Path) -> None:
     root = make_asl(tmp_path / "s", n_frames=3)
     csv = root / "mav0" / "imu0" / "data.csv"
     lines = csv.read_text().splitlines()
-    lines[10] = lines[9]
+    lines[10], lines[11] = lines[11], lines[10]
     csv.write_text("\n".join(lines) + "\n")
-    with pytest.raises(TimestampError, match="not increasing"):
+    with pytest.raises(TimestampError, match="not increasing") as info:
         open_sequence(root)
+    assert info.value.path == csv
+
+
+def test_imu_repeats_nan_and_spikes_are_dropped(tmp_path: Path,
+                                                caplog: pytest.LogCaptureFixture) -> None:
+    root = make_asl(tmp_path / "s", n_frames=6)
+    csv = root / "mav0" / "imu0" / "data.csv"
+    lines = csv.read_text().splitlines()
+    clean = read_imu_csv(csv)
+    lines[10] = lines[9]  # a repeated sample
+    lines[20] = lines[20].split(",")[0] + ",nan,0,0,0,0,9.81"
+    t30 = lines[30].split(",")[0]
+    lines[30] = f"{t30},17.4,0,0,0,0,9.81"  # a gyro spike at full scale
+    lines[40] = lines[40].split(",")[0] + ",0,0,0,176,0,9.81"  # an accelerometer spike
+    csv.write_text("\n".join(lines) + "\n")
+    with caplog.at_level("WARNING", logger="avio.data"):
+        imu = read_imu_csv(csv)
+    assert len(imu) == len(clean) - 4 and np.all(np.diff(imu.t_ns) > 0)
+    assert np.all(np.isfinite(imu.gyro)) and np.abs(imu.gyro).max() < 1.0
+    assert int(t30) not in set(imu.t_ns.tolist())
+    text = caplog.text
+    assert "repeating the previous timestamp" in text and "NaN" in text and "2 IMU spike" in text
+    assert len(open_sequence(root)) == 6
+    np.testing.assert_array_equal(read_imu_csv(root / "mav0" / "imu0" / "data.csv").t_ns,
+                                  imu.t_ns)  # reading is deterministic
+
+
+def test_clean_real_imu_has_no_spike(mh01: Path) -> None:
+    raw = np.loadtxt(mh01 / "mav0" / "imu0" / "data.csv", delimiter=",", comments="#")
+    assert len(read_imu_csv(mh01 / "mav0" / "imu0" / "data.csv")) == raw.shape[0]
 
 
 def _drop_imu(root: Path, t_from: int, t_to: int) -> Path:
@@ -236,9 +330,25 @@ def test_imu_gap_longer_than_bound(tmp_path: Path) -> None:
     # remove the samples from 60 to 130 ms inside the frames' span: 55 -> 135 ms, an 80 ms gap
     csv = _drop_imu(root, T0_NS + 60_000_000, T0_NS + 130_000_000)
     with pytest.raises(ImuGapError, match="0.0800 s") as info:
-        open_sequence(root)
+        open_sequence(root, max_imu_gap_s=0.05)
     assert info.value.path == csv
     assert len(open_sequence(root, max_imu_gap_s=0.1)) == 6  # a looser bound accepts it
+
+
+def test_short_imu_gap_is_bridged_long_one_is_an_error(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    root = make_asl(tmp_path / "s", n_frames=20)
+    csv = _drop_imu(root, T0_NS + 200_000_000, T0_NS + 300_000_000)  # 0.11 s without samples
+    with caplog.at_level("WARNING", logger="avio.data"):
+        seq = open_sequence(root)
+    assert "bridged 1 IMU gaps (longest 0.110 s" in caplog.text and str(csv) in caplog.text
+    assert np.diff(seq.imu.t_ns).max() == 5_000_000  # filled at the log's own rate
+    f = seq.frame(5)  # the frame at 250 ms lies in the gap
+    assert 10 <= len(f.imu) <= 12 and np.all(np.isfinite(f.imu.acc))
+    _drop_imu(root, T0_NS + 300_000_000, T0_NS + 600_000_000)
+    with pytest.raises(ImuGapError, match="exceeds max_imu_gap_s=0.25") as info:
+        open_sequence(root)
+    assert info.value.path == csv
 
 
 def test_imu_gap_outside_the_frames_span_is_ignored(tmp_path: Path) -> None:

@@ -79,7 +79,7 @@ def _floats(path: Path, name: str, value: object, n: int) -> np.ndarray:
     """``value`` as exactly ``n`` finite floats, or a CalibrationError naming the key."""
     try:
         arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError(path, f"{name} is not numeric: {value!r}") from None
     if arr.size != n:
         raise CalibrationError(path, f"{name} needs {n} numbers, got {arr.size}")
@@ -126,7 +126,7 @@ def _build(
     w, h = _resolution(path, res)
     try:
         rate_hz = None if rate is None else float(rate)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError(path, f"rate is not numeric: {rate!r}") from None
     return CameraCalibration(
         float(fx),
@@ -173,7 +173,7 @@ def read_kalibr_camchain(
     path = Path(path)
     data = read_yaml(path)
     if camera not in data or not isinstance(data[camera], dict):
-        raise CalibrationError(path, f"no {camera!r} entry (found {sorted(data)})")
+        raise CalibrationError(path, f"no {camera!r} entry (found {sorted(map(str, data))})")
     cam = data[camera]
     _require(path, cam, ("intrinsics", "distortion_coeffs", "resolution", "T_cam_imu"))
     model = str(cam.get("camera_model", "pinhole")).lower()

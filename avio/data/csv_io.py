@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from avio.data.imu_repair import drop_bad_rows, drop_spikes
 from avio.data.types import GroundTruth, ImuNoise, ImuSamples
 from avio.errors import CalibrationError, ConfigError, DataError, GroundTruthError, TimestampError
 from avio.geometry.so3_np import quat_wxyz_to_matrix
 
 
 def _load_csv(
-    path: Path, min_cols: int, error: type[DataError] = DataError
+    path: Path, min_cols: int, error: type[DataError] = DataError, finite: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Numeric rows of an ASL CSV (``#`` header skipped); timestamps kept exact as int64."""
+    """Numeric rows of an ASL CSV (``#`` header skipped); timestamps kept exact as int64.
+
+    With ``finite`` a NaN or infinite value is an error; without, the caller repairs them.
+    """
     if not path.is_file():
         raise error(path, "file not found")
     try:
@@ -33,6 +38,8 @@ def _load_csv(
                 rows.append(parts)
     except UnicodeDecodeError as exc:
         raise error(path, f"not a text CSV file ({exc.reason})") from None
+    except OSError as exc:
+        raise error(path, f"unreadable ({exc.strerror or exc})") from None
     if not rows:
         raise error(path, "no data rows")
     ncol = len(rows[0])
@@ -43,7 +50,9 @@ def _load_csv(
         vals = np.array([[float(x) for x in r[1:]] for r in rows], dtype=np.float64)
     except ValueError as exc:
         raise error(path, f"non-numeric value ({exc})") from None
-    if not np.all(np.isfinite(vals)):
+    except OverflowError:
+        raise error(path, "timestamp out of the int64 range") from None
+    if finite and not np.all(np.isfinite(vals)):
         raise error(path, "contains NaN or infinite values")
     return t, vals
 
@@ -58,13 +67,18 @@ def _check_increasing(path: Path, t_ns: np.ndarray) -> None:
 
 
 def read_imu_csv(path: str | Path) -> ImuSamples:
-    """ASL ``imu0/data.csv``: ``timestamp [ns], w_x, w_y, w_z, a_x, a_y, a_z``."""
+    """ASL ``imu0/data.csv``: ``timestamp [ns], w_x, w_y, w_z, a_x, a_y, a_z``.
+
+    NaN samples, repeated timestamps and spikes are dropped with a warning
+    (``avio.data.imu_repair``); timestamps that go backwards are a TimestampError.
+    """
     path = Path(path)
-    t, vals = _load_csv(path, 7)
+    t, vals = _load_csv(path, 7, finite=False)
     if vals.shape[1] < 6:
         raise DataError(path, f"expected 7 columns, got {vals.shape[1] + 1}")
-    _check_increasing(path, t)
-    return ImuSamples(t, np.ascontiguousarray(vals[:, 0:3]), np.ascontiguousarray(vals[:, 3:6]))
+    t, vals = drop_bad_rows(path, t, vals)
+    imu = ImuSamples(t, np.ascontiguousarray(vals[:, 0:3]), np.ascontiguousarray(vals[:, 3:6]))
+    return drop_spikes(path, imu)
 
 
 def read_groundtruth(path: str | Path) -> GroundTruth:
@@ -91,7 +105,9 @@ def read_groundtruth(path: str | Path) -> GroundTruth:
 
 def _read_tum(path: Path) -> GroundTruth:
     try:
-        data = np.loadtxt(path, comments="#", ndmin=2)
+        with warnings.catch_warnings():  # an empty file is our error below, not a UserWarning
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, comments="#", ndmin=2)
     except ValueError as exc:
         raise GroundTruthError(path, f"malformed TUM trajectory ({exc})") from None
     if data.shape[0] == 0 or data.shape[1] != 8:
@@ -107,13 +123,20 @@ def read_yaml(path: str | Path, error: type[DataError] = CalibrationError) -> di
     path = Path(path)
     if not path.is_file():
         raise error(path, "file not found")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(path, f"not a text YAML file ({exc.reason})") from None
+    except OSError as exc:
+        raise error(path, f"unreadable ({exc.strerror or exc})") from None
     if text.startswith("%YAML"):
-        text = text.split("\n", 1)[1]
+        text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise error(path, f"malformed YAML ({exc})") from None
+    except (ValueError, OverflowError, RecursionError) as exc:  # PyYAML's constructors
+        raise error(path, f"malformed YAML ({type(exc).__name__}: {exc})") from None
     if not isinstance(data, dict):
         raise error(path, "expected a YAML mapping")
     return data
@@ -132,7 +155,7 @@ def read_imu_noise(path: str | Path) -> ImuNoise:
     try:
         vals = [float(data[k]) for k in keys]
         rate = float(data.get("rate_hz", 200.0))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CalibrationError(path, f"non-numeric noise parameter ({exc})") from None
     try:
         return ImuNoise(gyro_noise_density=vals[0], gyro_random_walk=vals[1],

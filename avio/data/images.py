@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -38,3 +40,46 @@ def read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     if image is None:
         raise ImageError(path, "corrupt or not an image (OpenCV could not decode it)")
     return image
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_image_file(path: Path) -> tuple[str | None, tuple[int, int] | None]:
+    """(problem or None, (width, height) or None) of an image file, without decoding it.
+
+    A PNG is walked chunk by chunk with its checksums (missing, truncated or corrupt files are
+    found at opening, under 1 ms per EuRoC frame); other formats are only checked to exist and
+    be non-empty (a decoding error then surfaces when the frame is read).
+    """
+    if not path.is_file():
+        return ("image file not found" if not path.exists() else "not a file"), None
+    try:
+        data = memoryview(path.read_bytes())
+    except OSError as exc:
+        return f"unreadable ({exc.strerror})", None
+    if path.suffix.lower() != ".png":
+        return ("empty file" if not data else None), None
+    if bytes(data[:8]) != PNG_SIGNATURE:
+        return "corrupt or not a PNG (bad signature)", None
+    return _walk_png(data)
+
+
+def _walk_png(data: memoryview) -> tuple[str | None, tuple[int, int] | None]:
+    """Chunk walk of :func:`check_image_file`: the first problem and the IHDR size."""
+    pos, size = 8, None
+    while pos + 12 <= len(data):
+        (length,) = struct.unpack_from(">I", data, pos)
+        kind = bytes(data[pos + 4 : pos + 8])
+        end = pos + 12 + length
+        if end > len(data):
+            return "truncated (a chunk runs past the end of the file)", size
+        (crc,) = struct.unpack_from(">I", data, end - 4)
+        if zlib.crc32(data[pos + 4 : end - 4]) != crc:
+            return f"corrupt ({kind.decode('latin-1')} chunk checksum mismatch)", size
+        if kind == b"IHDR" and length >= 8:
+            size = struct.unpack_from(">II", data, pos + 8)
+        if kind == b"IEND":
+            return None, size
+        pos = end
+    return "truncated (no IEND chunk)", size

@@ -9,8 +9,17 @@ intervals of consecutive frames tile time exactly.
 Which frames a sequence exposes: only those whose timestamp lies within the IMU's time span
 (a frame before the first or after the last IMU sample cannot be propagated to), then
 ``start:stop`` over those. The first exposed frame carries a single IMU sample, interpolated at
-its own time. On opening, the IMU is checked over the frames' time span: no gap between samples
-longer than ``max_imu_gap_s``, and at least one raw sample in every frame interval.
+its own time. On opening, the IMU is checked over the frames' time span: gaps up to
+``max_imu_gap_s`` are bridged by interpolation with a warning, a longer one is an ImuGapError,
+and every frame interval holds at least one sample.
+
+Faults repaired with a warning (``warning: <file>: <problem>`` on the ``avio.data`` logger) rather
+than stopping the run, as a VIO user expects: an image that is missing, truncated, corrupt or of
+another size than the rest is skipped (every image is checked at opening; at most
+``MAX_SKIPPED_FRACTION`` of the frames and ``MAX_SKIPPED_RUN`` in a row, else an ImageError); a
+frame repeating the previous frame's timestamp is dropped; the IMU's own faults are in
+``avio.data.imu_repair``. Images that mostly do not match the calibration's resolution are a
+CalibrationError naming the calibration.
 """
 
 from __future__ import annotations
@@ -23,8 +32,9 @@ import numpy as np
 
 from avio.data.calibration import CameraCalibration, read_camera_calibration
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise, read_yaml
-from avio.data.images import read_png, to_gray8
+from avio.data.images import check_image_file, read_png, to_gray8
 from avio.data.imu_interp import imu_between, interpolate_imu
+from avio.data.imu_repair import bridge_gaps, warn
 from avio.data.rosbag import RosbagSource
 from avio.data.types import Frame, GroundTruth, ImuNoise, ImuSamples, PinholeCamera
 from avio.data.undistort import Undistorter
@@ -36,6 +46,13 @@ from avio.errors import (
     ImuGapError,
     TimestampError,
 )
+
+#: IMU gaps up to this long are bridged (avio.data.imu_repair); longer ones are an ImuGapError.
+DEFAULT_MAX_IMU_GAP_S = 0.25
+#: Frames whose image is missing, corrupt or of the wrong size are skipped with a warning while
+#: they are at most this fraction of the frames and at most this many in a row.
+MAX_SKIPPED_FRACTION = 0.05
+MAX_SKIPPED_RUN = 3
 
 
 class FrameSource(Protocol):
@@ -70,8 +87,12 @@ def _read_file_list(csv_path: Path) -> tuple[np.ndarray, list[str]]:
     """ASL ``data.csv`` of an image stream: timestamps [ns] and file names, increasing."""
     if not csv_path.is_file():
         raise DataError(csv_path, "file not found")
+    try:
+        text = csv_path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataError(csv_path, f"not a text CSV file ({exc.reason})") from None
     times, names = [], []
-    for lineno, line in enumerate(csv_path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -80,7 +101,8 @@ def _read_file_list(csv_path: Path) -> tuple[np.ndarray, list[str]]:
             raise DataError(csv_path, f"line {lineno}: expected 'timestamp,filename'")
         try:
             times.append(int(parts[0]))
-        except ValueError:
+            np.int64(times[-1])
+        except (ValueError, OverflowError):
             raise DataError(
                 csv_path, f"line {lineno}: timestamp {parts[0]!r} is not an integer"
             ) from None
@@ -88,12 +110,19 @@ def _read_file_list(csv_path: Path) -> tuple[np.ndarray, list[str]]:
     if not times:
         raise DataError(csv_path, "no data rows")
     t = np.asarray(times, dtype=np.int64)
-    bad = np.nonzero(np.diff(t) <= 0)[0]
+    bad = np.nonzero(np.diff(t) < 0)[0]
     if bad.size:
         i = int(bad[0])
         raise TimestampError(
             csv_path, f"timestamps not increasing at entry {i + 2}: {t[i]} then {t[i + 1]}"
         )
+    dup = np.nonzero(np.diff(t) == 0)[0] + 1
+    if dup.size:
+        warn(csv_path, f"dropped {dup.size} entries repeating the previous timestamp "
+                       f"(first: entry {dup[0] + 1}, {names[dup[0]]})")
+        keep = np.ones(t.size, dtype=bool)
+        keep[dup] = False
+        t, names = t[keep], [n for n, k in zip(names, keep, strict=True) if k]
     return t, names
 
 
@@ -106,9 +135,14 @@ class AslFolderSource:
         cam = self.mav0 / "cam0"
         self.times_ns, names = _read_file_list(cam / "data.csv")
         self._images = [cam / "data" / n for n in names]
-        missing = [p for p in self._images if not p.is_file()]
-        if missing:
-            raise ImageError(missing[0], f"image file not found ({len(missing)} missing in total)")
+        self.image_problems: dict[int, str] = {}
+        self.image_sizes: dict[int, tuple[int, int]] = {}
+        for k, image_path in enumerate(self._images):
+            problem, size = check_image_file(image_path)
+            if problem is not None:
+                self.image_problems[k] = problem
+            elif size is not None:
+                self.image_sizes[k] = size
         self.imu_path = self.mav0 / "imu0" / "data.csv"
         self.imu = read_imu_csv(self.imu_path)
         depth = self.mav0 / "depth0"
@@ -125,7 +159,7 @@ class AslFolderSource:
             self.depth_scale = float(data["depth_scale"])
         except KeyError:
             raise CalibrationError(yaml_path, "missing key 'depth_scale'") from None
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise CalibrationError(
                 yaml_path, f"depth_scale is not numeric: {data['depth_scale']!r}"
             ) from None
@@ -171,6 +205,52 @@ class AslFolderSource:
 
     def close(self) -> None:
         pass
+
+
+def _check_resolution(source: FrameSource, calib: CameraCalibration) -> None:
+    """CalibrationError unless most images have the calibration's size (found at opening); the
+    few that differ become unusable frames (``image_problems``)."""
+    sizes: dict[int, tuple[int, int]] = getattr(source, "image_sizes", {})
+    if not sizes:
+        return
+    values, counts = np.unique(np.array(list(sizes.values())), axis=0, return_counts=True)
+    common = tuple(int(v) for v in values[int(np.argmax(counts))])
+    want = (calib.width, calib.height)
+    if common != want:
+        k = next(k for k, s in sizes.items() if s == common)
+        raise CalibrationError(
+            calib.source, f"resolution {want[0]}x{want[1]} does not match the images, which "
+                          f"are {common[0]}x{common[1]} (e.g. {source.image_name(k)})")
+    for k, s in sizes.items():
+        if s != want:
+            source.image_problems[k] = (f"is {s[0]}x{s[1]} but the calibration "
+                                        f"({calib.source}) says {want[0]}x{want[1]}")
+
+
+def _skip_unusable(source: FrameSource, chosen: np.ndarray) -> np.ndarray:
+    """``chosen`` without the frames whose image is unusable (warned), or an ImageError when
+    more than ``MAX_SKIPPED_FRACTION`` of them or a run of over ``MAX_SKIPPED_RUN`` are bad."""
+    problems: dict[int, str] = getattr(source, "image_problems", {})
+    bad = np.array([k for k in chosen.tolist() if k in problems], dtype=np.int64)
+    if bad.size == 0:
+        return chosen
+    first = int(bad[0])
+    run = _longest_run(bad)
+    if bad.size > MAX_SKIPPED_FRACTION * chosen.size or run > MAX_SKIPPED_RUN:
+        raise ImageError(
+            source.image_name(first),
+            f"{problems[first]} ({bad.size} of {chosen.size} images unusable, {run} in a row; "
+            f"at most {MAX_SKIPPED_FRACTION:.0%} and {MAX_SKIPPED_RUN} in a row are skipped)")
+    for k in bad.tolist():
+        warn(source.image_name(k), f"{problems[k]}; frame skipped")
+    return chosen[~np.isin(chosen, bad)]
+
+
+def _longest_run(ks: np.ndarray) -> int:
+    """Length of the longest run of consecutive integers in the sorted ``ks`` (non-empty)."""
+    breaks = np.nonzero(np.diff(ks) != 1)[0]
+    edges = np.concatenate([[-1], breaks, [ks.size - 1]])
+    return int(np.diff(edges).max())
 
 
 def asl_mav0(root: Path) -> Path:
@@ -232,7 +312,7 @@ class Sequence:
         groundtruth: GroundTruth | None = None,
         groundtruth_path: Path | None = None,
         imu_noise: ImuNoise | None = None,
-        max_imu_gap_s: float | None = 0.05,
+        max_imu_gap_s: float | None = DEFAULT_MAX_IMU_GAP_S,
         start: int = 0,
         stop: int | None = None,
     ) -> None:
@@ -257,10 +337,22 @@ class Sequence:
                 f"(frames span [{source.times_ns[0]}, {source.times_ns[-1]}] ns)",
             )
         self.frames_outside_imu = int(source.times_ns.size - inside.size)
+        if self.frames_outside_imu:
+            warn(source.imu_path, f"{self.frames_outside_imu} of {source.times_ns.size} frames "
+                                  "lie outside the IMU's time span and are not used")
         for name, val in (("start", start), ("stop", stop)):
             if val is not None and not isinstance(val, int | np.integer):
                 raise ConfigError(f"{name} must be an integer, got {val!r}")
-        self._raw = inside[start:stop]
+        _check_resolution(source, calib)
+        bad = getattr(source, "image_problems", {})
+        usable = inside[~np.isin(inside, list(bad))] if bad else inside
+        chosen = usable[start:stop]
+        if chosen.size:  # every frame in the chosen span, the unusable ones at its ends too
+            lo = chosen[0] if start else inside[0]
+            hi = inside[-1] if stop is None or stop >= usable.size else chosen[-1]
+            chosen = inside[(inside >= lo) & (inside <= hi)]
+        self._raw = _skip_unusable(source, chosen)
+        self.frames_skipped = int(chosen.size - self._raw.size)
         if self._raw.size == 0:
             raise ConfigError(
                 f"start={start}, stop={stop} selects no frame of {inside.size} within the IMU span"
@@ -271,13 +363,16 @@ class Sequence:
 
     # --- checks -------------------------------------------------------------------------------
     def _check_imu(self) -> None:
-        t = self.imu.t_ns
         t0, t1 = int(self.frame_times_ns[0]), int(self.frame_times_ns[-1])
         if self.max_imu_gap_s is not None:
             if not self.max_imu_gap_s > 0:
                 raise ConfigError(
                     f"max_imu_gap_s must be positive or None, got {self.max_imu_gap_s}"
                 )
+            self.imu = bridge_gaps(self._source.imu_path, self.imu, t0, t1,
+                                   self.max_imu_gap_s * 1e9)
+        t = self.imu.t_ns
+        if self.max_imu_gap_s is not None:
             i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
             i1 = int(np.searchsorted(t, t1, side="left"))
             seg = t[i0 : i1 + 1]
@@ -370,6 +465,7 @@ class Sequence:
             "path": str(self.path),
             "frames": len(self),
             "frames_outside_imu": self.frames_outside_imu,
+            "frames_skipped": self.frames_skipped,
             "start_time_ns": t0,
             "end_time_ns": t1,
             "duration_s": (t1 - t0) * 1e-9,
@@ -418,7 +514,7 @@ def open_sequence(
     resize: tuple[int, int] | None = None,
     groundtruth: str | Path | None = None,
     imu_calib: str | Path | None = None,
-    max_imu_gap_s: float | None = 0.05,
+    max_imu_gap_s: float | None = DEFAULT_MAX_IMU_GAP_S,
     start: int = 0,
     stop: int | None = None,
     image_topic: str = "/cam0/image_raw",

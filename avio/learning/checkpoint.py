@@ -21,7 +21,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
 from avio.config_io import config_to_dict
-from avio.errors import WeightsError
+from avio.errors import ConfigError, WeightsError
 from avio.io_utils import atomic_write_with
 from avio.learning.frontend_net import FrontendConfig, FrontendNet
 
@@ -115,7 +115,12 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise WeightsError(path, f"not a safetensors file: {exc}") from exc
     if "avio" not in header:
         raise WeightsError(path, "no avio metadata (not an avio front-end weights file)")
-    meta = json.loads(header["avio"])
+    try:
+        meta = json.loads(header["avio"])
+    except json.JSONDecodeError as exc:
+        raise WeightsError(path, f"corrupt avio metadata ({exc})") from None
+    if not isinstance(meta, dict):
+        raise WeightsError(path, "corrupt avio metadata (not a JSON object)")
     if meta.get("format") != FORMAT:
         raise WeightsError(path, f"format {meta.get('format')!r}, expected {FORMAT!r}")
     return meta
@@ -125,8 +130,14 @@ def load_frontend(path: str | Path) -> FrontendNet:
     """Build the network described by a weights file and load its parameters (eval mode)."""
     path = Path(path)
     meta = read_metadata(path)
-    net = FrontendNet(FrontendConfig.from_dict(meta["config"]))
-    tensors = load_file(str(path))
+    try:
+        net = FrontendNet(FrontendConfig.from_dict(meta["config"]))
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
+        raise WeightsError(path, f"bad network config in the metadata ({exc})") from None
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise WeightsError(path, f"corrupt weights: {exc}") from None
     expected = net.state_dict()
     missing = sorted(set(expected) - set(tensors))
     extra = sorted(set(tensors) - set(expected))
