@@ -1,4 +1,5 @@
-"""Speed of every stage (``avio-bench``); see avio/commands/benchmark.py.
+"""Speed of every stage, and with ``--suite quick|full --out DIR`` the benchmark suite
+(``avio-bench``); see avio/commands/benchmark.py.
 
 ``python scripts/benchmark.py --help`` lists the options.
 """
