@@ -54,6 +54,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--updates", type=int, default=None, help="front end + solver rounds")
     ap.add_argument("--confidence-power", type=float, default=None,
                     help="solver weight = confidence ** this (default: the front end's own)")
+    ap.add_argument("--learn", default=None, metavar="MODULES",
+                    help="learn online while tracking: visual, imu or visual,imu (the adapted "
+                         "weights are written to --out; scripts/adapt.py replays epochs)")
+    ap.add_argument("--learn-from", type=int, default=0, metavar="FRAME",
+                    help="frame at which learning starts (default 0)")
+    ap.add_argument("--learn-until", type=int, default=None, metavar="FRAME",
+                    help="frame at which learning stops (default: the end)")
+    ap.add_argument("--learning-preset", default="cpu", help="learning schedule: cpu or paper")
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
     ap.add_argument("--json", help="also write the summary here")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
@@ -74,6 +82,53 @@ def build_config(args: argparse.Namespace):  # noqa: ANN201 - VioConfig (lazy im
     top = {k: v for k, v in (("backend", args.backend), ("imu_bias", args.imu_bias))
            if v is not None}
     return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, **track), **top)
+
+
+def _learning(args: argparse.Namespace, frontend: object, bias_net: object):  # noqa: ANN202
+    """The online learner of ``--learn`` and its start/stop frames; the bias network it
+    trains (a fresh, untrained one unless --bias-weights gave one)."""
+    from avio.errors import ConfigError
+    from avio.learning.bias_net import BiasNet
+    from avio.learning.online import OnlineLearner, learning_preset
+
+    modules = tuple(m for m in args.learn.split(",") if m)
+    if "imu" in modules and args.mode != "vio":
+        raise ConfigError("--learn imu needs --mode vio")
+    if "imu" in modules and args.imu_bias == "random-walk":
+        raise ConfigError("--learn imu learns the bias GRU: use --imu-bias learned")
+    if "visual" in modules and not hasattr(frontend, "predict_differentiable"):
+        raise ConfigError("--learn visual needs the learned front end")
+    if bias_net is None and "imu" in modules:
+        bias_net = BiasNet()
+    learner = OnlineLearner(frontend.net.update if "visual" in modules else None,
+                            bias_net if "imu" in modules else None,
+                            config=learning_preset(args.learning_preset))
+    switches = {args.learn_from: modules}
+    if args.learn_until is not None:
+        if args.learn_until <= args.learn_from:
+            raise ConfigError("--learn-until must come after --learn-from")
+        switches[args.learn_until] = ()
+    return learner, switches, bias_net
+
+
+def _save_learned(learner: object, frontend: object, bias_net: object, out: Path,
+                  args: argparse.Namespace) -> dict:
+    """Write the weights learned online into ``out``; what was learned, for summary.json."""
+    from avio.learning.checkpoint import export_weights
+
+    learner.stop()
+    info = {"learned": learner.stats.summary(), "modules": sorted(learner.modules_ever)}
+    if learner.visual is not None:
+        path = out / "frontend_adapted.safetensors"
+        export_weights(frontend.net, path, {"phase_name": "online (run_sequence --learn)",
+                                            "init_weights": Path(args.weights).name
+                                            if args.weights else "shipped"})
+        info["frontend_weights"] = str(path)
+    if learner.imu is not None:
+        path = out / "bias_adapted.safetensors"
+        bias_net.save(path)
+        info["bias_weights"] = str(path)
+    return info
 
 
 def _reused_fraction(frontend: object) -> float | None:
@@ -102,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
                              edge_reuse_px=args.edge_reuse_px)
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
+    learner, switches = None, None
+    if args.learn:
+        learner, switches, bias_net = _learning(args, frontend, bias_net)
     if args.data is None:
         seed = DEFAULT_SEED if args.seed is None else args.seed
         path, gen = ensure_default_sequence(args.preset, args.seconds, seed)
@@ -117,14 +175,16 @@ def main(argv: list[str] | None = None) -> int:
     with open_sequence(path, calib=args.calib, start=args.start) as seq:
         if vio:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
-                                         progress=not args.no_progress, bias_net=bias_net)
+                                         progress=not args.no_progress, bias_net=bias_net,
+                                         learning=learner, switches=switches)
         else:
             # Visual only keeps its own keyframing (no IMU: the gap is unbounded, VoConfig's
             # default; the VIO config's gap of 3 would change the VO numbers).
             vo_cfg = dataclasses.replace(config.tracking,
                                          max_keyframe_gap=VoConfig.max_keyframe_gap)
             result = run_visual_odometry(seq, frontend, vo_cfg, args.max_frames,
-                                         progress=not args.no_progress)
+                                         progress=not args.no_progress, learning=learner,
+                                         switches=switches)
         traj_path = save_trajectory(result, out / "trajectory.txt")
         fps = result["frames"] / result["wall_s"]
         summary = {
@@ -148,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
             summary["reinitialisation_log"] = result["reinitialisations"]
             summary["zero_velocity_frames"] = result["zero_velocity_frames"]
             write_keyframes(out / "keyframes.csv", result["keyframes"])
+        if learner is not None:
+            summary["learning"] = _save_learned(learner, frontend, bias_net, out, args)
         metrics = evaluate_run(result, seq)
         if metrics is not None:
             summary["metrics"] = metrics

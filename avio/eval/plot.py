@@ -25,33 +25,49 @@ def plot_trajectory(
     ``est``/``gt`` are anything with ``t_ns``, ``p_wb`` and ``R_wb`` (Trajectory, GroundTruth).
     The title gets the ATE RMSE when ground truth is given. Written atomically.
     """
+    return plot_trajectories(path_png, {"estimate": est}, gt, align, title)
+
+
+def plot_trajectories(
+    path_png: str | Path,
+    estimates: dict[str, Trajectory],
+    gt: Trajectory | None = None,
+    align: Align = "se3",
+    title: str | None = None,
+) -> Path:
+    """:func:`plot_trajectory` of several named estimates in one figure (e.g. before and after
+    adaptation), each aligned to the ground truth on its own."""
     path_png = Path(path_png)
     fig = Figure(figsize=(11, 4.8))
     FigureCanvasAgg(fig)  # Agg canvas: no display, no pyplot global state
     ax_xy, ax_z = fig.subplots(1, 2, width_ratios=(1.2, 1))
-    t0 = est.t_ns[0]
-    label = "estimate"
+    t0 = min(e.t_ns[0] for e in estimates.values())
+    t0_s = float(t0) * 1e-9
     if gt is not None:
-        ref, est_al, info = associate_and_align(est.t_ns, est.p_wb, est.R_wb, gt, align)
-        p_est, t_est = est_al.positions_xyz, est_al.timestamps
         t0_s = min(float(gt.t_ns[0]), float(t0)) * 1e-9
         g = gt.p_wb
         ax_xy.plot(g[:, 0], g[:, 1], "k-", lw=1.2, label="ground truth")
         ax_z.plot(gt.t_ns * 1e-9 - t0_s, g[:, 2], "k-", lw=1.2, label="ground truth")
-        ape = metrics.APE(metrics.PoseRelation.translation_part)
-        ape.process_data((ref, est_al))
-        rmse = ape.get_statistic(metrics.StatisticsType.rmse)
-        label = f"estimate ({align}-aligned, ATE RMSE {rmse:.3f} m)"
-    else:
-        p_est, t_est = est.p_wb, est.t_ns * 1e-9
-        t0_s = float(t0) * 1e-9
-    ax_xy.plot(p_est[:, 0], p_est[:, 1], "-", color="tab:blue", lw=1.2, label=label)
-    ax_xy.plot(p_est[:1, 0], p_est[:1, 1], "o", color="tab:blue", ms=4)
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    for k, (name, est) in enumerate(estimates.items()):
+        color = colors[k % len(colors)]
+        label = name
+        if gt is not None:
+            ref, est_al, _ = associate_and_align(est.t_ns, est.p_wb, est.R_wb, gt, align)
+            p_est, t_est = est_al.positions_xyz, est_al.timestamps
+            ape = metrics.APE(metrics.PoseRelation.translation_part)
+            ape.process_data((ref, est_al))
+            rmse = ape.get_statistic(metrics.StatisticsType.rmse)
+            label = f"{name} ({align}-aligned, ATE RMSE {rmse:.3f} m)"
+        else:
+            p_est, t_est = est.p_wb, est.t_ns * 1e-9
+        ax_xy.plot(p_est[:, 0], p_est[:, 1], "-", color=color, lw=1.2, label=label)
+        ax_xy.plot(p_est[:1, 0], p_est[:1, 1], "o", color=color, ms=4)
+        ax_z.plot(t_est - t0_s, p_est[:, 2], "-", color=color, lw=1.2, label=name)
     ax_xy.set(xlabel="x [m]", ylabel="y [m]", title="top view")
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.grid(alpha=0.3)
     ax_xy.legend(loc="best", fontsize=8)
-    ax_z.plot(t_est - t0_s, p_est[:, 2], "-", color="tab:blue", lw=1.2, label="estimate")
     ax_z.set(xlabel="time [s]", ylabel="z [m]", title="height")
     ax_z.grid(alpha=0.3)
     if title:

@@ -265,9 +265,10 @@ class LearnedFrontend:
         delta, conf = net.refine_edges(x, pf, edge_patch, dst, rank)
         return start + delta, conf
 
-    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
-                init_uv: torch.Tensor, iterations: int | None = None) -> EdgeSet:
-        iters = self.iterations if iterations is None else iterations
+    def _slots(self, patches: PatchSet, edge_dst: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Feature-store slots of the patches' frames and of the edges' targets, and each
+        slot's rank in time order (frame ids increase with time)."""
         ids = sorted(set(patches.frame.tolist()) | set(edge_dst.tolist()))
         missing = [i for i in ids if i not in self.store]
         if missing:
@@ -277,7 +278,12 @@ class LearnedFrontend:
         for k, fid in enumerate(ids):
             to_slot[fid] = self.store.slot[fid]
             rank[self.store.slot[fid]] = k
-        pf, dst = to_slot[patches.frame], to_slot[edge_dst]
+        return to_slot[patches.frame], to_slot[edge_dst], rank
+
+    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                init_uv: torch.Tensor, iterations: int | None = None) -> EdgeSet:
+        iters = self.iterations if iterations is None else iterations
+        pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
         with torch.no_grad():
             feats = self.store.features()
@@ -295,3 +301,25 @@ class LearnedFrontend:
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv.dtype),
                        conf.to(init_uv.dtype))
+
+    def predict_differentiable(self, patches: PatchSet, edge_patch: torch.Tensor,
+                               edge_dst: torch.Tensor, init_uv: torch.Tensor
+                               ) -> tuple[EdgeSet, torch.Tensor, torch.Tensor]:
+        """One prediction of every edge whose targets (E,2, full-resolution px) and confidences
+        (E,2) carry gradients into the correspondence predictor (online learning; the frozen
+        encoder's features are constants). Returns the detached EdgeSet too. The edge cache is
+        dropped: the predictor's weights are about to change."""
+        self.edge_cache = EdgeCache()
+        pf, dst, rank = self._slots(patches, edge_dst)
+        s = self._scale()
+        with torch.no_grad():
+            feats = self.store.features()
+            gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
+        coords = init_uv.float() * s
+        with torch.enable_grad():
+            delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
+        target = (coords + delta) / s
+        conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
+        edges = EdgeSet(patches, edge_patch, edge_dst, init_uv,
+                        target.detach().to(init_uv.dtype), conf.detach().to(init_uv.dtype))
+        return edges, target, conf

@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from avio.data.sequence import Sequence
-from avio.data.types import ImuNoise
-from avio.errors import ConfigError
+from avio.data.sequence import MAX_SKIPPED_RUN, Sequence
+from avio.data.types import ImuNoise, ImuSamples
+from avio.errors import ConfigError, ImageError
 from avio.frontend.edges import Frontend
+from avio.imu.preintegration import merge_samples
 from avio.learning.bias_net import BiasNet
+from avio.learning.online import OnlineLearner
 from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
+
+log = logging.getLogger(__name__)
 
 FRONTENDS = ("learned", "klt")
 
@@ -50,17 +55,37 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
 
 
 def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progress: bool,
-           with_imu: bool) -> dict:
+           with_imu: bool, switches: dict[int, tuple[str, ...]] | None = None) -> dict:
     """Feed the first ``max_frames`` frames of ``seq`` to ``tracker`` (with their IMU for
-    VIO); returns the trajectory of every frame, the frame count, wall time and timings."""
+    VIO); returns the trajectory of every frame, the frame count, wall time and timings.
+    ``switches``: at frame index i, start learning those modules (an empty tuple: stop)."""
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     t_start = time.perf_counter()
     name = f"{'VIO' if with_imu else 'VO'} {tracker.frontend.name}"
     bar = tqdm(range(n), desc=name, file=sys.stderr, disable=not progress, unit="frame")
+    pending: ImuSamples | None = None  # IMU of frames skipped since the last tracked one
+    skipped = tracked = 0
     for i in bar:
-        frame = seq.frame(i)
+        if switches and i in switches:
+            if switches[i]:
+                tracker.learning.start(switches[i])
+            else:
+                tracker.learning.stop()
+        try:
+            frame = seq.frame(i)
+        except ImageError as exc:  # broken after opening (e.g. in a bag): skip, keep its IMU
+            if i == 0 or skipped >= MAX_SKIPPED_RUN:
+                raise
+            log.warning("warning: %s; frame skipped", exc)
+            imu = seq.imu_for_frame(i)
+            pending = imu if pending is None else merge_samples(pending, imu)
+            skipped += 1
+            continue
+        imu = frame.imu if pending is None else merge_samples(pending, frame.imu)
+        pending, skipped = None, 0
+        tracked += 1
         if with_imu:
-            tracker.track(i, int(frame.t_ns), frame.image, frame.imu)
+            tracker.track(i, int(frame.t_ns), frame.image, imu)
             if progress and i % 20 == 0:
                 bar.set_postfix_str("init " + (tracker.init["kind"] if tracker.init
                                                else "pending"))
@@ -68,7 +93,7 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
             tracker.track(i, int(frame.t_ns), frame.image)
     wall = time.perf_counter() - t_start
     t_ns, p, R = tracker.trajectory()
-    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": n, "wall_s": wall,
+    out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": tracked, "wall_s": wall,
            "keyframes_in_window": len(tracker.graph), "timing": tracker.times.summary()}
     if tracker.edge_log is not None:
         out["edges"] = tracker.edge_log.arrays()
@@ -77,14 +102,16 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
 
 def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | None = None,
                         max_frames: int | None = None, progress: bool = True,
-                        record_edges: bool = False) -> dict:
+                        record_edges: bool = False, learning: OnlineLearner | None = None,
+                        switches: dict[int, tuple[str, ...]] | None = None) -> dict:
     """Track ``seq`` (first ``max_frames`` frames); returns the trajectory and timing, and with
     ``record_edges`` the matches the solver used (``edges``: the last round of every 4th frame,
-    see EdgeLog)."""
+    see EdgeLog). With ``learning`` its started modules learn while tracking; ``switches``
+    start and stop them at frames (see ``_track``)."""
     cam = seq.camera
     vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config,
-                        record_edges=record_edges)
-    return _track(seq, vo, max_frames, progress, with_imu=False)
+                        record_edges=record_edges, learning=learning)
+    return _track(seq, vo, max_frames, progress, with_imu=False, switches=switches)
 
 
 def imu_params_of(seq: Sequence) -> ImuNoise:
@@ -95,14 +122,17 @@ def imu_params_of(seq: Sequence) -> ImuNoise:
 
 def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | None = None,
                         max_frames: int | None = None, progress: bool = True,
-                        record_edges: bool = False, bias_net: BiasNet | None = None) -> dict:
+                        record_edges: bool = False, bias_net: BiasNet | None = None,
+                        learning: OnlineLearner | None = None,
+                        switches: dict[int, tuple[str, ...]] | None = None) -> dict:
     """Track ``seq`` with visual-inertial odometry; returns the metric trajectory of every
-    frame, the keyframe states, the initialisation record and timings."""
+    frame, the keyframe states, the initialisation record and timings. With ``learning`` its
+    started modules learn while tracking; ``switches`` start and stop them at frames."""
     cam = seq.camera
     vio = VisualInertialOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height),
                                  imu_params_of(seq), config, bias_net=bias_net,
-                                 record_edges=record_edges)
-    out = _track(seq, vio, max_frames, progress, with_imu=True)
+                                 record_edges=record_edges, learning=learning)
+    out = _track(seq, vio, max_frames, progress, with_imu=True, switches=switches)
     out.update(init=vio.init, init_attempts=vio.init_attempts,
                reinitialisations=vio.reinitialisations,
                zero_velocity_frames=vio.zero_velocity_frames, keyframes=vio.keyframes())

@@ -30,6 +30,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -51,6 +52,9 @@ from avio.vio.patch_graph import Edges
 from avio.vio.pose_history import PoseHistory
 from avio.vio.static_init import StaticInit, is_still, static_initialize
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
+
+if TYPE_CHECKING:
+    from avio.learning.online import OnlineLearner
 
 log = logging.getLogger(__name__)
 
@@ -151,10 +155,10 @@ class VisualInertialOdometry(VisualOdometry):
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
                  image_size: tuple[int, int], imu_params: ImuNoise,
                  config: VioConfig | None = None, bias_net: BiasNet | None = None,
-                 record_edges: bool = False) -> None:
+                 record_edges: bool = False, learning: OnlineLearner | None = None) -> None:
         self.vcfg = config or VioConfig()
         super().__init__(frontend, intrinsics, T_bc, image_size, self.vcfg.tracking,
-                         record_edges=record_edges)
+                         record_edges=record_edges, learning=learning)
         self.params = imu_params
         self.imu_cfg = ImuConfig(
             noise=imu_params,
@@ -211,6 +215,8 @@ class VisualInertialOdometry(VisualOdometry):
         g, cfg = self.graph, self.vcfg
         t0 = time.perf_counter()
         self.frontend.add_frame(frame_id, image)
+        if self.learning is not None:
+            self.learning.add_image(frame_id, image)
         t0 = self.times.add("encode", t0)
         last = g.frame_ids[-1]
         s = self.states[last]
@@ -245,6 +251,7 @@ class VisualInertialOdometry(VisualOdometry):
         self._keyframe_step()
         while len(g) > self.cfg.window:
             self._retire_oldest()
+        self._keep_learning_images()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
 
@@ -286,9 +293,35 @@ class VisualInertialOdometry(VisualOdometry):
         if not self._plausible(out, edges, pred.target_uv.double()):
             return None
         self._read_back(out)
+        if self.learning is not None:
+            t0 = time.perf_counter()
+            self._feed_back(window, out, iters)
+            self.times.add("learning", t0)
         self.times.edges += len(edges)
         self.times.rounds += 1
         return edges, pred, weight
+
+    def _feed_back(self, window: Window, out: Window, iters: int) -> None:
+        """Online learning from this round: the photometric loss of the torch replica's two
+        iterations from the same start on the matches with gradients, and the IMU loss of the
+        optimised states with the bias re-predicted from the previous VIBA biases."""
+        learning = self.learning
+        if self._grad_match is not None:
+            cfg = dataclasses.replace(self.solve_cfg, iters=iters)
+            tw = TorchWindow.from_window(window, random_walk=cfg.mode == "random_walk")
+            tw.target_uv, tw.weight = self._grad_match
+            sol = window_gauss_newton(tw, cfg)
+            learning.visual_feedback(self.graph.frame_ids, sol.R_wb, sol.t_wb, sol.inv_depth,
+                                     tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
+                                     self.K, self.T_bc, tw.target_uv)
+            self._grad_match = None
+        if learning.learns("imu") and out.n_frames >= 2:
+            prev = np.r_[0, np.arange(out.n_frames - 2)]  # keyframe before each interval's start
+            states = (out.R_wb[:-1], out.t_wb[:-1], out.v_w[:-1], out.R_wb[1:], out.t_wb[1:],
+                      out.v_w[1:])
+            learning.imu_feedback(window.imu_acc, window.imu_gyro, window.imu_dt,
+                                  window.imu_mask, out.bias_acc[prev], out.bias_gyro[prev],
+                                  states, self.params)
 
     def _detect_still(self, edges: Edges, target_uv: torch.Tensor) -> None:
         """Flag the newest frame as standing still when the IMU of the last

@@ -21,6 +21,7 @@ import dataclasses
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -31,6 +32,9 @@ from avio.frontend.edges import EdgeSet, Frontend, PatchSet
 from avio.geometry import se3
 from avio.vio.patch_graph import Edges, PatchGraph
 from avio.vio.pose_history import PoseHistory
+
+if TYPE_CHECKING:
+    from avio.learning.online import OnlineLearner
 
 
 @dataclass(frozen=True)
@@ -133,11 +137,12 @@ class VisualOdometry:
 
     With ``record_edges`` the matches the solver used in the last round of every 4th tracked
     frame are kept in :attr:`edge_log` (for checks against ground-truth poses, e.g. epipolar
-    errors)."""
+    errors). With a ``learning`` (:class:`~avio.learning.online.OnlineLearner`) attached, the
+    solution of every round feeds its losses back while its modules are started."""
 
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
                  image_size: tuple[int, int], config: VoConfig | None = None,
-                 record_edges: bool = False) -> None:
+                 record_edges: bool = False, learning: OnlineLearner | None = None) -> None:
         self.frontend = frontend
         self.cfg = config or VoConfig()
         self.K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))
@@ -151,6 +156,9 @@ class VisualOdometry:
         self.edge_log: EdgeLog | None = EdgeLog() if record_edges else None
         self.confidence_power = (self.cfg.confidence_power if self.cfg.confidence_power is not None
                                  else frontend.confidence_power)
+        self.learning = learning
+        # (target_uv, weight) of the last match with gradients into the front end (learning)
+        self._grad_match: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -164,6 +172,8 @@ class VisualOdometry:
                              f"{self.size}")
         t0 = time.perf_counter()
         self.frontend.add_frame(frame_id, image)
+        if self.learning is not None:
+            self.learning.add_image(frame_id, image)
         t0 = self.times.add("encode", t0)
         R, t = self._predict_pose()
         self.graph.add_frame(frame_id, t_ns, R, t)
@@ -189,8 +199,13 @@ class VisualOdometry:
         t0 = time.perf_counter()
         while len(self.graph) > self.cfg.window:
             self._retire_oldest()
+        self._keep_learning_images()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
+
+    def _keep_learning_images(self) -> None:
+        if self.learning is not None:
+            self.learning.keep_images(self.graph.frame_ids)
 
     def _moved(self) -> bool:
         """Motion probe before initialisation (DPVO): the median flow of the oldest frame's
@@ -251,11 +266,20 @@ class VisualOdometry:
             return None
         edges, pred, weight = matched
         t0 = time.perf_counter()
+        target, w = (pred.target_uv.double(), weight) if self._grad_match is None \
+            else self._grad_match
         R, t, d = visual_gauss_newton(
             g.R, g.t, g.inv_depth, g.patch_uv, g.patch_local_frame(), edges.patch,
-            edges.dst_local, pred.target_uv.double(), weight, self.K,
+            edges.dst_local, target, w, self.K,
             self.T_bc, n_fixed=min(n_fixed, len(g) - 1), iters=cfg.ba_iters,
             damping=cfg.damping, image_size=self.size)
+        if self._grad_match is not None:  # the solve itself is the differentiable replica
+            t0 = self.times.add("solver", t0)
+            self.learning.visual_feedback(g.frame_ids, R, t, d, g.patch_uv,
+                                          g.patch_local_frame(), edges.patch, edges.dst_local,
+                                          self.K, self.T_bc, target)
+            t0 = self.times.add("learning", t0)
+            R, t, d = R.detach(), t.detach(), d.detach()
         ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
         if ok:
             g.R, g.t = R, t
@@ -269,18 +293,30 @@ class VisualOdometry:
         """Edges of the window, the front end's prediction on them and the solver weights
         (confidence ** power, Huber-reweighted); None without edges."""
         g, cfg = self.graph, self.cfg
+        self._grad_match = None
         t0 = time.perf_counter()
         edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
         t0 = self.times.add("edges", t0)
         if len(edges) == 0:
             return None
         patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
-        pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
+        if self._learns_visual():
+            pred, target, conf = self.frontend.predict_differentiable(
+                patches, edges.patch, edges.dst_id, edges.init_uv)
+        else:
+            pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         self.times.add("frontend", t0)
-        weight = pred.confidence.double() ** self.confidence_power
-        if cfg.robust:
-            weight = weight * self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
+        robust = (self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
+                  if cfg.robust else 1.0)
+        weight = pred.confidence.double() ** self.confidence_power * robust
+        if self._learns_visual():
+            self._grad_match = (target.double(), conf.double() ** self.confidence_power * robust)
         return edges, pred, weight
+
+    def _learns_visual(self) -> bool:
+        """Whether this round's matches must carry gradients (visual learning started)."""
+        return (self.learning is not None and self.learning.learns("visual")
+                and hasattr(self.frontend, "predict_differentiable"))
 
     def _log_edges(self, frame_id: int, edges: Edges, pred: EdgeSet) -> None:
         """Append the round's edges (int32 ids, float32 values) to :attr:`edge_log`."""

@@ -1,0 +1,343 @@
+"""Online continual learning of the two predictors while tracking (paper Sec. 3.2, 4.2).
+
+One iteration = one tracked frame. The tracker hands the learner the differentiable solution of
+its window (the torch replica of the back end's two Gauss-Newton iterations, run from the same
+start on the predictions that carry gradients) and the learner builds the paper's feedback
+losses: the photometric loss (Eq. 13-14) into the correspondence predictor, and the IMU loss
+(Eq. 15-18, the *predicted* bias, unit weights) into the bias GRU. The encoder stays frozen.
+
+Gradients of the visual loss are accumulated and stepped every ``visual_every`` frames; the
+bias network steps every ``imu_every`` frames. A non-finite or exploding loss or gradient skips
+the step; ``rollback_after`` bad steps in a row restore the last good weights and optimiser
+state (counted). :meth:`OnlineLearner.start` / :meth:`OnlineLearner.stop` switch the modules at
+any frame without touching the tracking.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from avio.data.types import ImuNoise
+from avio.errors import ConfigError
+from avio.imu.preintegration import preintegrate
+from avio.imu.residuals import imu_loss
+from avio.learning.bias_net import BiasNet
+from avio.learning.photometric import grey_image, match_photometric_loss, photometric_loss
+
+log = logging.getLogger(__name__)
+
+MODULES = ("visual", "imu")
+VISUAL_LOSSES = ("ba", "match", "both")
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """The schedule and safety limits of online learning (defaults: the paper's, Sec. 4.1)."""
+
+    visual_every: int = 100  # frames of accumulated photometric gradient per predictor step
+    visual_lr: float = 1e-5
+    imu_every: int = 1  # frames per bias-network step
+    imu_lr: float = 1e-4  # while the BA does not use the learned bias yet (first epochs)
+    imu_lr_trusted: float = 1e-6  # once VIBA uses it
+    # fraction of the epochs before VIBA trusts the learned bias (the paper's 30 of 60 epochs;
+    # before, the BA runs the random-walk model and only the GRU learns from its states)
+    trust_bias_after: float = 0.5
+    # what the visual loss scores: "ba" the reprojection through the optimised states (the
+    # paper's Eq. 13-14, through the two GN iterations), "match" the predicted targets
+    # themselves, "both" their sum (docs/online_learning.md compares them)
+    visual_loss: str = "ba"
+    photometric_radius: int = 1  # patch (2r+1)^2 pixels
+    photometric_zero_mean: bool = True
+    image_blur_sigma: float = 1.0  # px, images blurred before the photometric loss
+    max_grad_norm: float = 1.0  # gradient clipping of each step
+    explode_factor: float = 20.0  # a loss above this x the running median is skipped
+    rollback_after: int = 5  # consecutive bad steps before the weights roll back
+
+    def __post_init__(self) -> None:
+        if self.visual_every < 1 or self.imu_every < 1 or self.rollback_after < 1:
+            raise ConfigError("visual_every, imu_every and rollback_after must be >= 1")
+        for name in ("visual_lr", "imu_lr", "imu_lr_trusted", "max_grad_norm",
+                     "explode_factor"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.trust_bias_after <= 1:
+            raise ConfigError(f"trust_bias_after must lie in [0, 1], got {self.trust_bias_after}")
+        if self.visual_loss not in VISUAL_LOSSES:
+            raise ConfigError(f"visual_loss must be one of {VISUAL_LOSSES}, got "
+                              f"{self.visual_loss!r}")
+        if self.photometric_radius < 0 or self.image_blur_sigma < 0:
+            raise ConfigError("photometric_radius and image_blur_sigma must be >= 0")
+
+
+# The paper's schedule, and one that learns within a few CPU epochs (docs/online_learning.md).
+PRESETS = {
+    "paper": LearningConfig(),
+    "cpu": LearningConfig(visual_every=10, visual_lr=1e-4, visual_loss="match", imu_lr=1e-4,
+                          imu_lr_trusted=1e-5),
+}
+
+
+def learning_preset(name: str) -> LearningConfig:
+    """The named schedule (``paper`` or ``cpu``)."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown learning preset {name!r}; choose from {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+@dataclass
+class LearningStats:
+    """Counters and loss sums since the last :meth:`reset` (one epoch)."""
+
+    visual_losses: list[float] = field(default_factory=list)
+    imu_losses: list[float] = field(default_factory=list)
+    visual_steps: int = 0
+    imu_steps: int = 0
+    skipped: int = 0
+    rollbacks: int = 0
+
+    def summary(self) -> dict:
+        """Mean losses and counts (NaN means when nothing was learned)."""
+        mean = lambda x: float(np.mean(x)) if x else float("nan")  # noqa: E731
+        return {"visual_loss": mean(self.visual_losses), "imu_loss": mean(self.imu_losses),
+                "visual_steps": self.visual_steps, "imu_steps": self.imu_steps,
+                "skipped_steps": self.skipped, "rollbacks": self.rollbacks}
+
+
+class _GuardedOptimizer:
+    """Adam on one module with the safety rules: skip bad losses and gradients, roll back to
+    the last good state after ``rollback_after`` bad steps in a row."""
+
+    def __init__(self, name: str, module: nn.Module, lr: float, cfg: LearningConfig,
+                 stats: LearningStats) -> None:
+        self.name, self.module, self.cfg, self.stats = name, module, cfg, stats
+        self.params = [p for p in module.parameters() if p.requires_grad]
+        self.opt = torch.optim.Adam(self.params, lr=lr)
+        self.recent: deque[float] = deque(maxlen=50)
+        self.bad = 0
+        self.pending = 0  # backward passes accumulated since the last step
+        self._good = self._snapshot()
+
+    def set_lr(self, lr: float) -> None:
+        for group in self.opt.param_groups:
+            group["lr"] = lr
+
+    def _snapshot(self) -> tuple[dict, dict]:
+        return (copy.deepcopy(self.module.state_dict()), copy.deepcopy(self.opt.state_dict()))
+
+    def _reject(self, why: str) -> None:
+        self.opt.zero_grad(set_to_none=True)
+        self.pending = 0
+        self.stats.skipped += 1
+        self.bad += 1
+        log.warning("%s learning step skipped: %s", self.name, why)
+        if self.bad >= self.cfg.rollback_after:
+            self.module.load_state_dict(self._good[0])
+            self.opt.load_state_dict(self._good[1])
+            self.stats.rollbacks += 1
+            self.bad = 0
+            log.warning("%s weights rolled back to the last good state", self.name)
+
+    def accumulate(self, loss: torch.Tensor) -> bool:
+        """Back-propagate ``loss`` unless it is non-finite or exploding; False if refused."""
+        value = float(loss.detach())
+        med = float(np.median(self.recent)) if len(self.recent) >= 10 else None
+        if not math.isfinite(value):
+            self._reject(f"non-finite loss {value}")
+            return False
+        self.recent.append(value)  # refused ones too: a lasting new level becomes the norm
+        if med is not None and value > self.cfg.explode_factor * max(med, 1e-12):
+            self._reject(f"loss {value:.3g} exploded (median {med:.3g})")
+            return False
+        loss.backward()
+        self.pending += 1
+        return True
+
+    def step(self) -> bool:
+        """One optimiser step on the accumulated gradient (averaged); False if refused."""
+        if self.pending == 0:
+            return False
+        grads = [p.grad for p in self.params if p.grad is not None]
+        if not grads:
+            self.pending = 0
+            return False
+        if self.pending > 1:
+            for g in grads:
+                g.div_(self.pending)
+        if not all(bool(torch.isfinite(g).all()) for g in grads):
+            self._reject("non-finite gradient")
+            return False
+        torch.nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
+        self.opt.step()
+        self.opt.zero_grad(set_to_none=True)
+        self.pending = 0
+        if not all(bool(torch.isfinite(p).all()) for p in self.params):
+            self._reject("non-finite weights after the step")
+            return False
+        self.bad = 0
+        self._good = self._snapshot()
+        return True
+
+    def state_dict(self) -> dict:
+        return {"module": self.module.state_dict(), "optimizer": self.opt.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.module.load_state_dict(state["module"])
+        self.opt.load_state_dict(state["optimizer"])
+        self._good = self._snapshot()
+
+
+class OnlineLearner:
+    """Holds the learnable predictors, their optimisers and the frames' images; the tracker
+    calls :meth:`visual_feedback` and :meth:`imu_feedback` once per tracked frame."""
+
+    def __init__(self, predictor: nn.Module | None, bias_net: BiasNet | None,
+                 imu_noise: ImuNoise | None = None, config: LearningConfig | None = None,
+                 ) -> None:
+        self.cfg = config or LearningConfig()
+        self.stats = LearningStats()
+        self.imu_noise = imu_noise or ImuNoise()
+        self.predictor = predictor
+        self.bias_net = bias_net
+        self.visual = (None if predictor is None else
+                       _GuardedOptimizer("visual", predictor, self.cfg.visual_lr, self.cfg,
+                                         self.stats))
+        self.imu = (None if bias_net is None else
+                    _GuardedOptimizer("imu", bias_net, self.cfg.imu_lr, self.cfg, self.stats))
+        self.modules: set[str] = set()
+        self.modules_ever: set[str] = set()  # every module started at some point
+        self.images: dict[int, torch.Tensor] = {}
+        self._visual_frames = 0
+        self._imu_frames = 0
+
+    # ------------------------------------------------------------------ switching
+    def start(self, modules: tuple[str, ...] | list[str] = MODULES) -> None:
+        """Learn ``modules`` (``visual``, ``imu``) from the next frame on."""
+        unknown = set(modules) - set(MODULES)
+        if unknown:
+            raise ConfigError(f"unknown learning modules {sorted(unknown)}; choose from "
+                              f"{list(MODULES)}")
+        if "visual" in modules and self.visual is None:
+            raise ConfigError("visual learning needs the learned front end")
+        if "imu" in modules and self.imu is None:
+            raise ConfigError("IMU learning needs a bias network")
+        self.modules = set(modules)
+        self.modules_ever |= self.modules
+
+    def stop(self) -> None:
+        """Stop learning (pending accumulated gradients are stepped first)."""
+        if self.visual is not None and self.visual.step():
+            self.stats.visual_steps += 1
+        self.modules = set()
+
+    def learns(self, module: str) -> bool:
+        return module in self.modules
+
+    def set_imu_lr(self, lr: float) -> None:
+        if self.imu is not None:
+            self.imu.set_lr(lr)
+
+    # ------------------------------------------------------------------ images
+    def add_image(self, frame_id: int, image_u8: np.ndarray) -> None:
+        """Keep the frame's (blurred) intensities for the photometric loss."""
+        self.images[int(frame_id)] = grey_image(image_u8, self.cfg.image_blur_sigma)
+
+    def keep_images(self, frame_ids: list[int]) -> None:
+        """Forget the images of frames that left the window."""
+        live = set(frame_ids)
+        for fid in [f for f in self.images if f not in live]:
+            del self.images[fid]
+
+    # ------------------------------------------------------------------ feedback
+    def visual_feedback(self, frame_ids: list[int], R_wb: torch.Tensor, t_wb: torch.Tensor,
+                        inv_depth: torch.Tensor, patch_uv: torch.Tensor,
+                        patch_frame: torch.Tensor, edge_patch: torch.Tensor,
+                        edge_dst: torch.Tensor, intrinsics: torch.Tensor, T_bc: torch.Tensor,
+                        target_uv: torch.Tensor | None = None) -> float | None:
+        """The visual loss of the differentiable window solution (frames in window order,
+        ``patch_frame`` / ``edge_dst`` local) and / or of the predicted ``target_uv`` (E,2),
+        as ``visual_loss`` says; accumulates its gradient, steps when due."""
+        if not self.learns("visual") or any(f not in self.images for f in frame_ids):
+            return None
+        images = torch.stack([self.images[f] for f in frame_ids])
+        r, zm = self.cfg.photometric_radius, self.cfg.photometric_zero_mean
+        terms = []
+        if self.cfg.visual_loss in ("ba", "both"):
+            terms.append(photometric_loss(images, R_wb, t_wb, inv_depth, patch_uv, patch_frame,
+                                          edge_patch, edge_dst, intrinsics, T_bc, r, zm))
+        if self.cfg.visual_loss in ("match", "both") and target_uv is not None:
+            terms.append(match_photometric_loss(images, patch_uv[edge_patch],
+                                                patch_frame[edge_patch], target_uv, edge_dst,
+                                                r, zm))
+        terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
+        if not terms:
+            return None
+        loss = sum(terms)
+        if not self.visual.accumulate(loss):
+            return None
+        value = float(loss.detach())
+        self.stats.visual_losses.append(value)
+        self._visual_frames += 1
+        if self._visual_frames % self.cfg.visual_every == 0 and self.visual.step():
+            self.stats.visual_steps += 1
+        return value
+
+    def predict_bias(self, acc: torch.Tensor, gyro: torch.Tensor, mask: torch.Tensor,
+                     prev_ba: torch.Tensor, prev_bg: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The bias network's prediction with gradients (float32 inputs)."""
+        f = torch.float32
+        return self.bias_net(acc.to(f), gyro.to(f), mask, prev_ba.to(f), prev_bg.to(f))
+
+    def imu_feedback(self, acc: np.ndarray, gyro: np.ndarray, dt: np.ndarray, mask: np.ndarray,
+                     prev_ba: np.ndarray, prev_bg: np.ndarray,
+                     states: tuple[np.ndarray, ...], noise: ImuNoise | None = None
+                     ) -> float | None:
+        """IMU loss (Eq. 15-18) of intervals (B, N, 3) between optimised states
+        ``(R_i, p_i, v_i, R_j, p_j, v_j)``; the bias is re-predicted with gradients from the
+        previous VIBA biases ``prev_*`` (B, 3). ``noise``: the IMU's (default: the learner's).
+        Steps every ``imu_every`` frames."""
+        if not self.learns("imu") or acc.shape[0] == 0:
+            return None
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        m = torch.as_tensor(np.asarray(mask), dtype=torch.bool)
+        ba, bg = self.predict_bias(t(acc), t(gyro), m, t(prev_ba), t(prev_bg))
+        noise = noise or self.imu_noise
+        pre = preintegrate(t(acc), t(gyro), t(dt), ba, bg, noise, mask=m)
+        loss = imu_loss(*(t(s) for s in states), pre, noise.gravity_vector)
+        if not self.imu.accumulate(loss):
+            return None
+        value = float(loss.detach())
+        self.stats.imu_losses.append(value)
+        self._imu_frames += 1
+        if self._imu_frames % self.cfg.imu_every == 0 and self.imu.step():
+            self.stats.imu_steps += 1
+        return value
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict:
+        """Both predictors and their optimisers (for checkpoints)."""
+        return {"visual": None if self.visual is None else self.visual.state_dict(),
+                "imu": None if self.imu is None else self.imu.state_dict(),
+                "frames": (self._visual_frames, self._imu_frames)}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, opt in (("visual", self.visual), ("imu", self.imu)):
+            if opt is not None and state.get(name) is not None:
+                opt.load_state_dict(state[name])
+        self._visual_frames, self._imu_frames = state.get("frames", (0, 0))
+
+    def reset_stats(self) -> LearningStats:
+        """Start a new epoch's counters; returns the finished epoch's."""
+        done, self.stats = self.stats, LearningStats()
+        for opt in (self.visual, self.imu):
+            if opt is not None:
+                opt.stats = self.stats
+        return done

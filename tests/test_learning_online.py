@@ -1,0 +1,340 @@
+"""Online learning: the feedback losses prefer the true states, gradients reach the predictor
+and the bias GRU but not the frozen encoder, the safety rules skip and roll back, learning
+starts and stops mid-sequence while tracking goes on, and a killed run resumes."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from helpers import REPO
+from helpers.plane import K_TEST, PLANE_Z, write_plane_sequence
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from avio.data import open_sequence
+from avio.data.synthetic import generate_sequence
+from avio.data.types import ImuNoise
+from avio.errors import ConfigError
+from avio.eval.adaptation import AdaptConfig, summarize_ablation
+from avio.eval.synthetic_windows import SmoothTrajectory
+from avio.frontend.learned import LearnedFrontend
+from avio.geometry import se3
+from avio.geometry.projection import reproject
+from avio.learning.bias_net import BiasNet
+from avio.learning.checkpoint import default_weights_path, load_checkpoint, load_frontend
+from avio.learning.online import LearningConfig, OnlineLearner
+from avio.learning.photometric import (
+    grey_image,
+    match_photometric_loss,
+    photometric_loss,
+    sample_bilinear,
+)
+from avio.vio.run import imu_params_of
+from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
+
+
+# ------------------------------------------------------------------ photometric loss
+@pytest.fixture(scope="module")
+def plane(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_plane_sequence(tmp_path_factory.mktemp("plane") / "seq", n_frames=3, seed=3)
+
+
+def _plane_problem(root: Path) -> dict:
+    """Frames 0 and 1 of the plane sequence with true poses and inverse depths of a grid of
+    patches in frame 0, edges to frame 1."""
+    mav0 = root / "mav0"
+    names = [ln.split(",") for ln in (mav0 / "cam0" / "data.csv").read_text().splitlines()[1:3]]
+    images = torch.stack([grey_image(cv2.imread(str(mav0 / "cam0" / "data" / n.strip()),
+                                                cv2.IMREAD_GRAYSCALE)) for _, n in names])
+    gt = np.loadtxt(mav0 / "state_groundtruth_estimate0" / "data.csv", delimiter=",")
+    rows = [int(np.flatnonzero(gt[:, 0].astype(np.int64) == int(t))[0]) for t, _ in names]
+    p = gt[rows, 1:4]
+    R = Rotation.from_quat(gt[rows][:, [5, 6, 7, 4]]).as_matrix()  # file: w x y z
+    T_bc = np.eye(4)
+    T_bc[:3, 3] = [0.02, -0.01, 0.0]  # as the helper writes it
+    fx, fy, cx, cy = K_TEST
+    uu, vv = np.meshgrid(np.linspace(25, 135, 8), np.linspace(20, 76, 5))
+    uv = np.stack([uu.ravel(), vv.ravel()], -1)
+    R_wc, t_wc = R[0] @ T_bc[:3, :3], R[0] @ T_bc[:3, 3] + p[0]
+    rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], -1)
+    lam = (PLANE_Z - t_wc[2]) / (rays @ R_wc.T)[:, 2]  # depth along the camera z (ray z = 1)
+    P = len(uv)
+    return {"images": images, "R": torch.as_tensor(R), "t": torch.as_tensor(p),
+            "d": torch.as_tensor(1.0 / lam), "uv": torch.as_tensor(uv),
+            "pf": torch.zeros(P, dtype=torch.long), "ep": torch.arange(P),
+            "ed": torch.ones(P, dtype=torch.long), "K": torch.as_tensor(K_TEST),
+            "T_bc": torch.as_tensor(T_bc)}
+
+
+def _loss(pr: dict, R: torch.Tensor | None = None, t: torch.Tensor | None = None,
+          d: torch.Tensor | None = None) -> float:
+    loss, n = photometric_loss(pr["images"], pr["R"] if R is None else R,
+                               pr["t"] if t is None else t, pr["d"] if d is None else d,
+                               pr["uv"], pr["pf"], pr["ep"], pr["ed"], pr["K"], pr["T_bc"])
+    assert n > 20
+    return float(loss)
+
+
+@settings(max_examples=15, deadline=None)
+@given(axis=st.integers(0, 5), size=st.floats(0.02, 0.05), sign=st.sampled_from([-1.0, 1.0]))
+def test_photometric_loss_is_lowest_at_the_true_states(plane: Path, axis: int, size: float,
+                                                       sign: float) -> None:
+    pr = _plane_problem(plane)
+    true = _loss(pr)
+    xi = torch.zeros(6, dtype=torch.float64)
+    xi[axis] = sign * size  # rad or m: several pixels of image motion either way
+    dR, dt = se3.expmap(xi)
+    R1, t1 = se3.compose(pr["R"][1], pr["t"][1], dR, dt)
+    R, t = pr["R"].clone(), pr["t"].clone()
+    R[1], t[1] = R1, t1
+    assert true < 0.5 * _loss(pr, R=R, t=t)
+    assert true < 0.8 * _loss(pr, d=pr["d"] * (1 + 4 * sign * size))
+
+
+@pytest.mark.parametrize("shift", [(1.5, 0.0), (0.0, -1.5), (1.0, 1.0)])
+def test_match_loss_is_lowest_at_the_true_targets(plane: Path, shift: tuple) -> None:
+    pr = _plane_problem(plane)
+    true_uv, _ = reproject(pr["R"], pr["t"], pr["T_bc"], pr["K"], pr["uv"], pr["d"], pr["pf"],
+                           pr["ed"])
+
+    def loss(uv: torch.Tensor) -> float:
+        value, n = match_photometric_loss(pr["images"], pr["uv"], pr["pf"], uv, pr["ed"])
+        assert n > 20
+        return float(value)
+
+    assert loss(true_uv) < 0.6 * loss(true_uv + torch.tensor(shift, dtype=torch.float64))
+
+
+def test_bilinear_sampling_interpolates_and_flags_outside() -> None:
+    img = torch.arange(12, dtype=torch.float32).reshape(1, 3, 4)  # value = 4 v + u
+    uv = torch.tensor([[1.5, 0.5], [3.0, 2.0], [-0.1, 1.0], [1.0, 2.5]], dtype=torch.float64,
+                      requires_grad=True)
+    val, inside = sample_bilinear(img, torch.zeros(4, dtype=torch.long), uv)
+    assert inside.tolist() == [True, True, False, False]
+    assert val[:2].tolist() == pytest.approx([3.5, 11.0])
+    val[0].backward()
+    assert uv.grad[0].tolist() == pytest.approx([1.0, 4.0])  # d/du = 1, d/dv = 4
+
+
+# ------------------------------------------------------------------ IMU loss
+def _imu_intervals(seed: int, n: int = 4) -> tuple:
+    traj = SmoothTrajectory.random(np.random.default_rng(seed))
+    noise = ImuNoise()
+    t_kf = np.linspace(0.0, 0.2 * n, n + 1)
+    acc, gyro, dt = [], [], []
+    for a, b in zip(t_kf[:-1], t_kf[1:], strict=True):
+        ts = np.arange(a, b - 1e-9, 0.005)
+        acc.append(traj.specific_force(ts, noise.gravity))
+        gyro.append(traj.gyro(ts))
+        dt.append(np.full(len(ts), 0.005))
+    R, p, v = traj.rotation(t_kf), traj.position(t_kf), traj.velocity(t_kf)
+    states = (R[:-1], p[:-1], v[:-1], R[1:], p[1:], v[1:])
+    return np.stack(acc), np.stack(gyro), np.stack(dt), noise, states
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_imu_loss_is_lowest_at_the_true_states(seed: int) -> None:
+    acc, gyro, dt, noise, states = _imu_intervals(seed)
+    learner = OnlineLearner(None, BiasNet(), noise, LearningConfig(imu_lr=1e-12))
+    learner.start(("imu",))
+    mask = np.ones(dt.shape, dtype=bool)
+    zero = np.zeros((acc.shape[0], 3))
+    true = learner.imu_feedback(acc, gyro, dt, mask, zero, zero, states)
+    rng = np.random.default_rng(seed)
+    for k in (1, 2, 4, 5):  # p_i, v_i, p_j, v_j
+        bad = list(states)
+        bad[k] = bad[k] + rng.normal(0, 0.05, bad[k].shape)
+        assert true < 0.1 * learner.imu_feedback(acc, gyro, dt, mask, zero, zero, tuple(bad))
+    assert true < 1e-5
+
+
+# ------------------------------------------------------------------ safety
+def test_non_finite_and_exploding_losses_are_skipped_then_rolled_back() -> None:
+    net = BiasNet()
+    cfg = LearningConfig(imu_lr=1e-2, rollback_after=3, explode_factor=5.0)
+    learner = OnlineLearner(None, net, ImuNoise(), cfg)
+    learner.start(("imu",))
+    acc, gyro, dt, noise, states = _imu_intervals(0)
+    mask = np.ones(dt.shape, dtype=bool)
+    zero = np.zeros((acc.shape[0], 3))
+    for _ in range(12):  # good steps build the running median and move the weights
+        assert learner.imu_feedback(acc, gyro, dt, mask, zero, zero, states) is not None
+    good = {k: v.clone() for k, v in net.state_dict().items()}
+    assert learner.stats.imu_steps == 12
+    bad_states = tuple(s * np.nan if k == 1 else s for k, s in enumerate(states))
+    huge = tuple(s + 100.0 if k == 1 else s for k, s in enumerate(states))
+    assert learner.imu_feedback(acc, gyro, dt, mask, zero, zero, bad_states) is None
+    assert learner.imu_feedback(acc, gyro, dt, mask, zero, zero, huge) is None
+    assert learner.stats.skipped == 2 and learner.stats.rollbacks == 0
+    for k, v in net.state_dict().items():  # skipped steps change nothing
+        assert torch.equal(v, good[k])
+    assert learner.imu_feedback(acc, gyro, dt, mask, zero, zero, bad_states) is None
+    assert learner.stats.rollbacks == 1
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, good[k])
+        assert torch.isfinite(v).all()
+
+
+def test_unknown_modules_and_missing_networks_are_refused() -> None:
+    learner = OnlineLearner(None, BiasNet())
+    with pytest.raises(ConfigError, match="unknown learning modules"):
+        learner.start(("depth",))
+    with pytest.raises(ConfigError, match="learned front end"):
+        learner.start(("visual",))
+    with pytest.raises(ConfigError):
+        LearningConfig(visual_every=0)
+    with pytest.raises(ConfigError):
+        AdaptConfig(mode="vo", modules=("imu",))
+
+
+# ------------------------------------------------------------------ in the loop
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """4 s of the EuRoC-like room at 376x240 (moving from the start)."""
+    out = tmp_path_factory.mktemp("learn") / "room"
+    generate_sequence(out, "euroc_like", 4.0, seed=5, progress=False, width=376, height=240)
+    return out
+
+
+def _params(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+@pytest.mark.slow
+def test_learning_starts_and_stops_mid_sequence_and_updates_only_the_predictors(
+        room: Path) -> None:
+    net = load_frontend(default_weights_path())
+    bias = BiasNet()
+    enc0, pred0, bias0 = _params(net.fnet), _params(net.update), _params(bias)
+    with open_sequence(room, stop=58) as seq:
+        learner = OnlineLearner(net.update, bias, imu_params_of(seq),
+                                LearningConfig(visual_every=3, visual_lr=1e-4))
+        cfg = VioConfig()
+        cam = seq.camera
+        vio = VisualInertialOdometry(LearnedFrontend(net=net), cam.intrinsics, seq.T_bc,
+                                     (cam.width, cam.height), imu_params_of(seq), cfg,
+                                     bias_net=bias, learning=learner)
+        assert not learner.modules  # attached, not started: tracking without learning
+        for i in range(len(seq)):
+            if i == 40:
+                vio.learning.start(("visual", "imu"))
+            if i == 52:
+                vio.learning.stop()
+                stopped = (_params(net.update), _params(bias))
+            f = seq.frame(i)
+            vio.track(i, int(f.t_ns), f.image, f.imu)
+        t_ns, p, R = vio.trajectory()
+    assert vio.vio_ready and len(t_ns) == 58 and np.isfinite(p).all()
+    s = learner.stats
+    assert s.visual_steps >= 3 and s.imu_steps >= 10 and s.rollbacks == 0
+    assert all(torch.equal(v, enc0[k]) for k, v in net.fnet.state_dict().items())
+    assert all(p.grad is None for p in net.fnet.parameters())
+    assert any(not torch.equal(v, pred0[k]) for k, v in net.update.state_dict().items())
+    assert any(not torch.equal(v, bias0[k]) for k, v in bias.state_dict().items())
+    # after stop() nothing changes any more
+    assert all(torch.equal(v, stopped[0][k]) for k, v in net.update.state_dict().items())
+    assert all(torch.equal(v, stopped[1][k]) for k, v in bias.state_dict().items())
+
+
+@pytest.mark.slow
+def test_adapt_killed_mid_epoch_resumes_from_the_checkpoint(room: Path, tmp_path: Path
+                                                            ) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(REPO / "scripts" / "adapt.py"), "--data", str(room),
+           "--epochs", "2", "--max-frames", "45", "--out", str(out), "--no-progress",
+           "--threads", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "checkpoint.pt"
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.is_file() and load_checkpoint(ckpt)["epoch"] == 1:
+            break
+        time.sleep(0.5)
+    assert proc.poll() is None, "adapt.py ended before epoch 2 started"
+    time.sleep(3.0)  # well inside epoch 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = load_checkpoint(ckpt)
+    assert first["epoch"] == 1  # the epoch in progress is lost, nothing else
+    assert not [p for p in out.rglob("*.tmp")]  # no half-written file left
+    weights1 = load_frontend(out / "frontend_adapted.safetensors").update.state_dict()
+    for k, v in first["learner"]["visual"]["module"].items():
+        assert torch.equal(v, weights1[k])  # the weights file is the checkpoint's
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    final = load_checkpoint(ckpt)
+    assert final["epoch"] == 2 and final["rows"][:2] == first["rows"]
+    log_text = (out / "adapt_log.csv").read_text().splitlines()
+    assert len(log_text) == 4 and log_text[0].startswith("epoch,sequence")
+    for name in ("bias_adapted.safetensors", "ate_over_epochs.png",
+                 "trajectory_before_after.png"):
+        assert (out / name).is_file(), name
+    assert list((out / "tensorboard").iterdir())
+    bad = subprocess.run([*cmd, "--resume", "--preset", "paper"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "another configuration" in bad.stderr
+
+
+def test_resumed_learner_state_equals_the_checkpoint() -> None:
+    net = BiasNet()
+    learner = OnlineLearner(None, net, ImuNoise(), LearningConfig(imu_lr=1e-2))
+    learner.start(("imu",))
+    acc, gyro, dt, noise, states = _imu_intervals(1)
+    mask = np.ones(dt.shape, dtype=bool)
+    zero = np.zeros((acc.shape[0], 3))
+    for _ in range(3):
+        learner.imu_feedback(acc, gyro, dt, mask, zero, zero, states)
+    saved = learner.state_dict()
+    other = OnlineLearner(None, BiasNet(), ImuNoise(), LearningConfig(imu_lr=1e-2))
+    other.load_state_dict(saved)
+    for k, v in other.bias_net.state_dict().items():
+        assert torch.equal(v, net.state_dict()[k])
+    other.start(("imu",))
+    a = learner.imu_feedback(acc, gyro, dt, mask, zero, zero, states)
+    b = other.imu_feedback(acc, gyro, dt, mask, zero, zero, states)
+    assert a == pytest.approx(b, rel=1e-6)  # optimiser moments restored too
+
+
+def test_ablation_summary_medians_and_improvements() -> None:
+    runs = [{"sequence": "s", "method": m, "trial": k, "mode": mode, "ate_se3_m": v,
+             "ate_sim3_m": v / 2, "epipolar_median_px": 1.0, "fps": 1.0}
+            for m, mode, vals in (("V_PT+I_RW", "vio", (0.1, 0.3, 0.2)),
+                                  ("V_AD+I_AD", "vio", (0.1, 0.15, 0.2)),
+                                  ("V_PT (VO)", "vo", (0.2, 0.2, 0.2)),
+                                  ("V_AD (VO)", "vo", (0.1, 0.1, 0.1)))
+            for k, v in enumerate(vals)]
+    s = summarize_ablation(runs)["s"]
+    assert s["V_PT+I_RW"]["median"] == pytest.approx(0.2)
+    assert s["V_AD+I_AD"]["median"] == pytest.approx(0.15)
+    assert s["V_AD+I_AD"]["improvement_pct"] == pytest.approx(25.0)
+    assert s["V_AD (VO)"]["metric"] == "ate_sim3_m"
+    assert s["V_AD (VO)"]["improvement_pct"] == pytest.approx(50.0)
+
+
+def test_a_checkpoint_that_cannot_be_written_keeps_the_old_one(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    from avio.learning import checkpoint
+
+    path = tmp_path / "checkpoint.pt"
+    checkpoint.save_checkpoint(path, {"epoch": 1})
+
+    def disk_full(obj: object, f: str) -> None:
+        Path(f).write_bytes(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(checkpoint.torch, "save", disk_full)
+    with pytest.raises(OSError, match="No space"):
+        checkpoint.save_checkpoint(path, {"epoch": 2})
+    monkeypatch.undo()
+    assert checkpoint.load_checkpoint(path) == {"epoch": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]  # no temp left
