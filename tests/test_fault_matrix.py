@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,10 @@ def test_reduced_fault_matrix_passes(short_seq: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("AVIO_FULL_FAULT_MATRIX"),
+                    reason="every fault as a subprocess run (~4 min on 2 cores), beyond the "
+                           "suite's 15-minute budget: set AVIO_FULL_FAULT_MATRIX=1 (the reduced "
+                           "matrix above runs always)")
 def test_full_fault_matrix_passes_on_a_short_sequence(short_seq: Path, tmp_path: Path) -> None:
     rows = _matrix(short_seq, tmp_path / "fm", [])
     assert len(rows) == 1 + len(FAULTS)

@@ -476,7 +476,10 @@ OMITTED: tuple[tuple[str, str], ...] = (
     ("sudden fast rotation", "not feasible here: the synthetic renderer has no rotation-burst "
      "knob (aggressiveness scales the whole trajectory) and the EuRoC excerpts have none"),
     ("learning: non-finite loss, exploding updates, kill -9 + --resume, disk full",
-     "not yet: online learning not landed"),
+     "tested outside the matrix, in tests/test_learning_online.py: a non-finite or exploding "
+     "loss is skipped and persistent ones roll the weights back; adapt.py killed with SIGKILL "
+     "mid-epoch resumes from the last epoch's checkpoint; a checkpoint write that fails with "
+     "ENOSPC keeps the old file"),
 )
 
 
