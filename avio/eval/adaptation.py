@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -105,7 +106,8 @@ def load_predictors(weights: str | Path | None, bias_weights: str | Path | None)
 
 
 def _bias_in_ba(cfg: AdaptConfig, epoch: int) -> bool:
-    """Whether VIBA uses the learned bias in ``epoch`` (1-based): always when the IMU module
+    """Whether VIBA uses the learned bias in ``epoch`` (0: the pre-trained pass, the same
+    model as the first learning epochs; evaluations follow their epoch): always when the IMU module
     does not learn; otherwise after the schedule's first ``trust_bias_after`` of the epochs
     (before, the random-walk model keeps an untrained GRU out of the estimator)."""
     if "imu" not in cfg.modules:
@@ -263,13 +265,12 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
     """Epoch 0: the pre-trained system, no learning; later: one learning pass; then the
     evaluation sequences when due. Returns the epoch's log rows."""
     rows = []
-    bias_in_ba = _bias_in_ba(cfg, max(epoch, 1))
+    bias_in_ba = _bias_in_ba(cfg, epoch)
     imu_lr = None
     t0 = time.perf_counter()
     with open_sequence(data, calib=calib) as seq:
         if epoch == 0:
-            result, metrics = track_once(seq, pred, cfg, _bias_in_ba(cfg, 0), None,
-                                         progress=progress)
+            result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress)
             stats = None
         else:
             if "imu" in cfg.modules:
@@ -283,7 +284,7 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
             stats = done.summary()
         save_trajectory(result, out / "trajectories" / f"epoch{epoch:03d}.txt")
     rows.append(_row(epoch, data.name, "adapt", result, metrics, stats,
-                     bias_in_ba if epoch else _bias_in_ba(cfg, 0), imu_lr))
+                     bias_in_ba, imu_lr))
     if evals and (epoch % cfg.eval_every == 0 or epoch == cfg.epochs):
         for ev in evals:
             with open_sequence(ev, calib=calib) as seq:
@@ -368,8 +369,6 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     path = out / "ablation.json"
     runs: list[dict] = []
     if path.is_file():
-        import json
-
         runs = json.loads(path.read_text()).get("runs", [])
     have = {(r["sequence"], r["method"], r["trial"]) for r in runs}
     for s in seqs:
@@ -424,8 +423,6 @@ def summarize_ablation(runs: list[dict]) -> dict:
 
 def _write_ablation(out: Path, runs: list[dict]) -> dict:
     """``ablation.json`` (runs + summary) and ``ablation.md``, atomically."""
-    import json
-
     summary = summarize_ablation(runs)
     doc = {"runs": runs, "summary": summary}
     atomic_write_text(out / "ablation.json", json.dumps(doc, indent=2) + "\n")

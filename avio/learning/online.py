@@ -123,6 +123,7 @@ class _GuardedOptimizer:
         self.recent: deque[float] = deque(maxlen=50)
         self.bad = 0
         self.pending = 0  # backward passes accumulated since the last step
+        self.frames = 0  # losses accepted, the clock of ``every``
         self._good = self._snapshot()
 
     def set_lr(self, lr: float) -> None:
@@ -159,6 +160,21 @@ class _GuardedOptimizer:
         loss.backward()
         self.pending += 1
         return True
+
+    def learn(self, loss: torch.Tensor, every: int, losses: list[float]) -> float | None:
+        """Accumulate ``loss`` (its value appended to ``losses``) and step every ``every``
+        accepted losses; returns its value, or None if it was refused."""
+        if not self.accumulate(loss):
+            return None
+        value = float(loss.detach())
+        losses.append(value)
+        self.frames += 1
+        if self.frames % every == 0 and self.step():
+            if self.name == "visual":
+                self.stats.visual_steps += 1
+            else:
+                self.stats.imu_steps += 1
+        return value
 
     def step(self) -> bool:
         """One optimiser step on the accumulated gradient (averaged); False if refused."""
@@ -214,8 +230,6 @@ class OnlineLearner:
         self.modules: set[str] = set()
         self.modules_ever: set[str] = set()  # every module started at some point
         self.images: dict[int, torch.Tensor] = {}
-        self._visual_frames = 0
-        self._imu_frames = 0
 
     # ------------------------------------------------------------------ switching
     def start(self, modules: tuple[str, ...] | list[str] = MODULES) -> None:
@@ -279,15 +293,7 @@ class OnlineLearner:
         terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
         if not terms:
             return None
-        loss = sum(terms)
-        if not self.visual.accumulate(loss):
-            return None
-        value = float(loss.detach())
-        self.stats.visual_losses.append(value)
-        self._visual_frames += 1
-        if self._visual_frames % self.cfg.visual_every == 0 and self.visual.step():
-            self.stats.visual_steps += 1
-        return value
+        return self.visual.learn(sum(terms), self.cfg.visual_every, self.stats.visual_losses)
 
     def predict_bias(self, acc: torch.Tensor, gyro: torch.Tensor, mask: torch.Tensor,
                      prev_ba: torch.Tensor, prev_bg: torch.Tensor
@@ -312,27 +318,23 @@ class OnlineLearner:
         noise = noise or self.imu_noise
         pre = preintegrate(t(acc), t(gyro), t(dt), ba, bg, noise, mask=m)
         loss = imu_loss(*(t(s) for s in states), pre, noise.gravity_vector)
-        if not self.imu.accumulate(loss):
-            return None
-        value = float(loss.detach())
-        self.stats.imu_losses.append(value)
-        self._imu_frames += 1
-        if self._imu_frames % self.cfg.imu_every == 0 and self.imu.step():
-            self.stats.imu_steps += 1
-        return value
+        return self.imu.learn(loss, self.cfg.imu_every, self.stats.imu_losses)
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict:
         """Both predictors and their optimisers (for checkpoints)."""
         return {"visual": None if self.visual is None else self.visual.state_dict(),
                 "imu": None if self.imu is None else self.imu.state_dict(),
-                "frames": (self._visual_frames, self._imu_frames)}
+                "frames": tuple(0 if o is None else o.frames for o in (self.visual, self.imu))}
 
     def load_state_dict(self, state: dict) -> None:
         for name, opt in (("visual", self.visual), ("imu", self.imu)):
             if opt is not None and state.get(name) is not None:
                 opt.load_state_dict(state[name])
-        self._visual_frames, self._imu_frames = state.get("frames", (0, 0))
+        for opt, frames in zip((self.visual, self.imu), state.get("frames", (0, 0)),
+                               strict=True):
+            if opt is not None:
+                opt.frames = frames
 
     def reset_stats(self) -> LearningStats:
         """Start a new epoch's counters; returns the finished epoch's."""

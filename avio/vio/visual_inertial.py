@@ -214,9 +214,7 @@ class VisualInertialOdometry(VisualOdometry):
     def _track_vio(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
         g, cfg = self.graph, self.vcfg
         t0 = time.perf_counter()
-        self.frontend.add_frame(frame_id, image)
-        if self.learning is not None:
-            self.learning.add_image(frame_id, image)
+        self._add_image(frame_id, image)
         t0 = self.times.add("encode", t0)
         last = g.frame_ids[-1]
         s = self.states[last]

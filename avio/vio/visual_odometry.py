@@ -171,9 +171,7 @@ class VisualOdometry:
             raise ArgumentError(f"frame {frame_id}: size {(w, h)} differs from the calibration "
                              f"{self.size}")
         t0 = time.perf_counter()
-        self.frontend.add_frame(frame_id, image)
-        if self.learning is not None:
-            self.learning.add_image(frame_id, image)
+        self._add_image(frame_id, image)
         t0 = self.times.add("encode", t0)
         R, t = self._predict_pose()
         self.graph.add_frame(frame_id, t_ns, R, t)
@@ -202,6 +200,12 @@ class VisualOdometry:
         self._keep_learning_images()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
+
+    def _add_image(self, frame_id: int, image: np.ndarray) -> None:
+        """The frame's features for the front end, and its intensities for the learner."""
+        self.frontend.add_frame(frame_id, image)
+        if self.learning is not None:
+            self.learning.add_image(frame_id, image)
 
     def _keep_learning_images(self) -> None:
         if self.learning is not None:
