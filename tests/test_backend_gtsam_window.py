@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from avio.backend.gtsam_window import build_graph, graph_cost, prior_container, solve_window
 from avio.backend.marginalization import marginalize_oldest
@@ -156,3 +158,37 @@ def test_vi_replica_stays_finite_without_visual_information_float32() -> None:
     assert torch.isfinite(tw.weight.grad).all()
     # the depths only feel the damping: unchanged
     np.testing.assert_array_equal(sol.inv_depth.detach().numpy(), tw.inv_depth.numpy())
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n_frames=st.integers(2, 4), drop=st.integers(0, 3))
+def test_dropping_a_frame_from_a_prior_is_its_gaussian_marginal(seed: int, n_frames: int,
+                                                                drop: int) -> None:
+    """A culled keyframe leaves the prior as a Gaussian marginal: the covariance and mean of
+    the other frames are unchanged, later frame indices move down by one."""
+    from avio.backend.marginalization import drop_prior_frame
+    from avio.backend.window import STATE_DIM, MarginalPrior
+
+    drop = drop % n_frames
+    rng = np.random.default_rng(seed)
+    n = n_frames * STATE_DIM
+    A = rng.standard_normal((n + 5, n))
+    b = rng.standard_normal(n + 5)
+    frames = np.arange(n_frames) * 2 + 1  # e.g. [1, 3, 5]: not contiguous
+    lin = lambda *s: rng.standard_normal((n_frames, *s))  # noqa: E731
+    prior = MarginalPrior(frames=frames, A=A, b=b, R_lin=lin(3, 3), t_lin=lin(3), v_lin=lin(3),
+                          ba_lin=lin(3), bg_lin=lin(3))
+    k = int(frames[drop])
+    out = drop_prior_frame(prior, k)
+    keep = np.arange(n_frames) != drop
+    assert out.frames.tolist() == [f - 1 if f > k else f for f in frames[keep]]
+    np.testing.assert_array_equal(out.v_lin, prior.v_lin[keep])
+    cols = np.concatenate([np.arange(m * STATE_DIM, (m + 1) * STATE_DIM)
+                           for m in np.nonzero(keep)[0]])
+    cov = np.linalg.inv(A.T @ A)
+    mean = cov @ A.T @ b
+    cov_out = np.linalg.inv(out.A.T @ out.A)
+    np.testing.assert_allclose(cov_out, cov[np.ix_(cols, cols)], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(cov_out @ out.A.T @ out.b, mean[cols], rtol=1e-6, atol=1e-8)
+    # a frame the prior does not hold only shifts the indices
+    assert drop_prior_frame(prior, 0).frames.tolist() == (frames - 1).tolist()

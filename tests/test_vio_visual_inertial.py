@@ -87,11 +87,42 @@ def test_random_walk_bias_mode_tracks(room: Path) -> None:
     assert ev["ate_se3"]["rmse"] < 0.05
 
 
+@pytest.mark.slow
+def test_the_marginalisation_prior_follows_the_window(room: Path) -> None:
+    """Once the window is full the oldest keyframe is marginalised (visual factors included)
+    into a dense prior whose frames stay valid window indices through culling and retiring."""
+    from avio.vio.visual_inertial import VisualInertialOdometry
+
+    with open_sequence(room, start=40, stop=100) as seq:
+        cam = seq.camera
+        vio = VisualInertialOdometry(OracleFrontend(seq), cam.intrinsics, seq.T_bc,
+                                     (cam.width, cam.height), seq.imu_noise, VioConfig())
+        widest = 0
+        for i in range(len(seq)):
+            f = seq.frame(i)
+            vio.track(i, int(f.t_ns), f.image, f.imu)
+            p = vio.prior
+            if p is None:
+                continue
+            assert vio.vio_ready
+            frames = np.asarray(p.frames)
+            assert frames.min() == 0 and frames.max() < len(vio.graph)
+            assert np.all(np.diff(frames) > 0) and np.isfinite(p.A).all()
+            assert p.A.shape[1] == 15 * frames.size
+            widest = max(widest, frames.size)
+        # the patches of a leaving keyframe tie more than its IMU successor
+        assert widest > 2
+
+
 def test_config_is_validated() -> None:
     with pytest.raises(ConfigError, match="backend"):
         VioConfig(backend="ceres")
     with pytest.raises(ConfigError, match="imu_bias"):
         VioConfig(imu_bias="constant")
+    with pytest.raises(ConfigError, match="bias_input"):
+        VioConfig(bias_input="median")
+    with pytest.raises(ConfigError, match="window_prior"):
+        VioConfig(window_prior="none")
     with pytest.raises(ConfigError, match="max_keyframe_gap"):
         base = VioConfig()
         VioConfig(tracking=dataclasses.replace(base.tracking, max_keyframe_gap=None))

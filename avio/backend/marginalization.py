@@ -15,6 +15,8 @@ the diagonal depth block that the Schur complement of both solvers relies on.
 
 from __future__ import annotations
 
+import dataclasses
+
 import gtsam
 import numpy as np
 
@@ -87,11 +89,7 @@ def marginalize_oldest(window: Window, config: SolveConfig) -> Window:
     idx = np.array(idx)
     H[np.ix_(idx, idx)] = H_s
     g[idx] = g_s
-    # Jacobian form: H = A^T A, g = A^T b, from the eigen-decomposition (gauge-safe).
-    lam, U = np.linalg.eigh(H)
-    keep = lam > EIG_FLOOR * max(lam.max(), 1e-300)
-    A = np.sqrt(lam[keep])[:, None] * U[:, keep].T
-    b_vec = (U[:, keep].T @ g) / np.sqrt(lam[keep])
+    A, b_vec = jacobian_form(H, g)
     # Linearisation point: the current estimate of the surviving frames (re-indexed by -1).
     fr = np.array(frames)
     prior = MarginalPrior(
@@ -102,6 +100,39 @@ def marginalize_oldest(window: Window, config: SolveConfig) -> Window:
     out.prior = prior
     out.validate()
     return out
+
+
+def jacobian_form(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) with A^T A = H and A^T b = g, from the eigen-decomposition of H (gauge-safe:
+    directions below EIG_FLOOR of the largest eigenvalue carry no information)."""
+    lam, U = np.linalg.eigh(0.5 * (H + H.T))
+    keep = lam > EIG_FLOOR * max(lam.max(), 1e-300)
+    A = np.sqrt(lam[keep])[:, None] * U[:, keep].T
+    return A, (U[:, keep].T @ g) / np.sqrt(lam[keep])
+
+
+def drop_prior_frame(prior: MarginalPrior, k: int) -> MarginalPrior:
+    """The prior after window frame ``k`` left without being marginalised through its other
+    factors (a culled keyframe): its block is marginalised out of the prior's Gaussian alone
+    (Schur complement of the prior's information), and later frame indices move down by one."""
+    frames = np.asarray(prior.frames, dtype=np.int64)
+    shift = lambda f: np.where(f > k, f - 1, f)  # noqa: E731
+    hit = np.nonzero(frames == k)[0]
+    if hit.size == 0:
+        return dataclasses.replace(prior, frames=shift(frames))
+    m = int(hit[0])
+    n = frames.size * STATE_DIM
+    d = np.arange(m * STATE_DIM, (m + 1) * STATE_DIM)
+    s = np.setdiff1d(np.arange(n), d)
+    H = prior.A.T @ prior.A
+    g = prior.A.T @ prior.b
+    Hdd_inv = np.linalg.pinv(H[np.ix_(d, d)], hermitian=True)
+    Hsd = H[np.ix_(s, d)]
+    A, b = jacobian_form(H[np.ix_(s, s)] - Hsd @ Hdd_inv @ Hsd.T, g[s] - Hsd @ Hdd_inv @ g[d])
+    keep = np.arange(frames.size) != m
+    return MarginalPrior(frames=shift(frames[keep]), A=A, b=b, R_lin=prior.R_lin[keep],
+                         t_lin=prior.t_lin[keep], v_lin=prior.v_lin[keep],
+                         ba_lin=prior.ba_lin[keep], bg_lin=prior.bg_lin[keep])
 
 
 def drop_oldest(window: Window) -> Window:

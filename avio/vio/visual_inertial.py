@@ -7,8 +7,8 @@ predicts the matches once, and the 10-keyframe window is solved by two Gauss-New
 of visual-inertial bundle adjustment (GTSAM, or the torch replica: the same window, the same
 factors). Keyframes are culled as DPVO culls them but never more than ``max_keyframe_gap``
 frames apart; the IMU interval across a culled frame is re-cut from the raw samples. When the
-oldest keyframe leaves, the window is held by priors on its successor (``window_prior``: an
-anchor at the current estimate, or the marginalised IMU chain; see :class:`VioConfig`).
+oldest keyframe leaves, it is marginalised into a prior on the remaining keyframes
+(``window_prior``; see :class:`VioConfig`).
 
 Initialisation (:meth:`VisualInertialOdometry.track` before ``initialised``):
 - *static*: the first ``static_window_s`` of IMU are still -> gravity direction and gyro bias
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from avio.backend.gtsam_window import solve_window
-from avio.backend.marginalization import marginalize_oldest
+from avio.backend.marginalization import drop_prior_frame, marginalize_oldest
 from avio.backend.problem import SolveConfig
 from avio.backend.torch_ba import TorchWindow, window_gauss_newton
 from avio.backend.window import ImuConfig, MarginalPrior, Window
@@ -92,14 +92,15 @@ class VioConfig:
     first_tilt_sigma: float | None = None  # roll and pitch; None: first_rot_sigma
     first_trans_sigma: float = 1e-3
     first_vel_sigma: float = 0.1
-    # What holds the window when its oldest keyframe leaves. "anchor" (default): priors on the
-    # (new) oldest keyframe's pose (first_*_sigma) and velocity at its current estimate, as
-    # DPVO fixes its oldest poses. "marginal": the oldest keyframe's IMU factor, bias prior and
-    # previous prior marginalised into a prior on its successor, re-centred at the current
-    # estimate (its own mean is IMU dead reckoning: no visual factor enters it, since the
-    # patches leave with the keyframe). Measured on synthetic rooms with exact matches,
-    # "marginal" is 2-5x worse: its position information decays, the window's gauge loosens.
-    window_prior: str = "anchor"
+    # What holds the window when its oldest keyframe leaves. "marginal" (default, as VINS-Mono):
+    # the oldest keyframe's state and its patches' depths are marginalised with every factor
+    # touching them (its patches' reprojections, its IMU factor, bias prior, the previous
+    # prior) into a dense prior on the remaining keyframes; a culled keyframe is marginalised
+    # out of that prior. The gauge priors (first_*_sigma) then act once, at initialisation.
+    # "anchor": priors on the new oldest keyframe at its current estimate, as DPVO fixes its
+    # oldest poses. The anchor forgets: it holds the initial tilt and re-estimates the biases
+    # from each 1.5 s window (default sequence, exact matches: 0.088 m against 0.029 m).
+    window_prior: str = "marginal"
     # losing track
     min_edges: int = 40
     max_median_residual_frac: float = 0.05  # of the image width, after the solve
@@ -107,6 +108,10 @@ class VioConfig:
     # learned-bias prior (paper Eq. 11-12)
     bias_prior_sigma_acc: float = 0.02
     bias_prior_sigma_gyro: float = 0.002
+    # The GRU's previous-bias input: "window_mean" (default) averages the VIBA biases of the
+    # window's keyframes; "previous" takes the newest one's, a single-interval estimate whose
+    # noise the untrained GRU passes on (default sequence: 0.061 m against 0.041 m).
+    bias_input: str = "window_mean"
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -114,6 +119,9 @@ class VioConfig:
         if self.window_prior not in ("anchor", "marginal"):
             raise ConfigError(f"window_prior must be 'anchor' or 'marginal', got "
                               f"{self.window_prior!r}")
+        if self.bias_input not in ("window_mean", "previous"):
+            raise ConfigError(f"bias_input must be 'window_mean' or 'previous', got "
+                              f"{self.bias_input!r}")
         if self.imu_bias not in BIAS_MODELS:
             raise ConfigError(f"imu_bias must be one of {BIAS_MODELS}, got {self.imu_bias!r}")
         gap = self.tracking.max_keyframe_gap
@@ -191,6 +199,9 @@ class VisualInertialOdometry(VisualOdometry):
         self._vo_start: tuple[int, int] | None = None  # (frame id, t_ns) of the VO bootstrap
         self._last_attempt_ns: int | None = None
         self._guessed: set[int] = set()  # frames given their predecessor's pose before init
+        # the last solved round's matches (edges, targets, weights, source frame ids): what
+        # the marginalisation of the oldest keyframe linearises its patches' factors with
+        self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray,
@@ -219,10 +230,8 @@ class VisualInertialOdometry(VisualOdometry):
         last = g.frame_ids[-1]
         s = self.states[last]
         samples = self.imu.between(last, frame_id)
-        # The newest keyframe's bias has no IMU factor yet (learned mode): the latest VIBA
-        # estimate that saw an IMU interval is its predecessor's.
-        ref = self.states[g.frame_ids[-2]] if len(g) >= 2 and self.bias_net else s
-        bpa, bpg = self._predict_bias(samples, ref.ba, ref.bg)
+        ref_ba, ref_bg = self._bias_input(s)
+        bpa, bpg = self._predict_bias(samples, ref_ba, ref_bg)
         s.bpa, s.bpg = bpa, bpg
         if self.bias_net is not None:
             s.ba, s.bg = bpa.copy(), bpg.copy()
@@ -247,11 +256,25 @@ class VisualInertialOdometry(VisualOdometry):
             self._reinitialise(frame_id, "tracking lost")
         t0 = time.perf_counter()
         self._keyframe_step()
+        t0 = self.times.add("bookkeeping", t0)
         while len(g) > self.cfg.window:
             self._retire_oldest()
+        t0 = self.times.add("marginalise", t0)
         self._keep_learning_images()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
+
+    def _bias_input(self, newest: KeyframeState) -> tuple[np.ndarray, np.ndarray]:
+        """The previous VIBA bias the GRU starts from (learned mode): the mean over the window
+        keyframes that saw an IMU interval (``bias_input: window_mean``), or the newest such
+        keyframe's (``previous``). The random-walk mode keeps the newest keyframe's."""
+        g = self.graph
+        if self.bias_net is None or len(g) < 2:
+            return newest.ba, newest.bg
+        # The newest keyframe's bias has no IMU factor yet: it is no VIBA estimate.
+        ids = g.frame_ids[:-1] if self.vcfg.bias_input == "window_mean" else g.frame_ids[-2:-1]
+        return (np.mean([self.states[f].ba for f in ids], axis=0),
+                np.mean([self.states[f].bg for f in ids], axis=0))
 
     def _predict_bias(self, samples: ImuSamples, ba: np.ndarray, bg: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
@@ -291,6 +314,8 @@ class VisualInertialOdometry(VisualOdometry):
         if not self._plausible(out, edges, pred.target_uv.double()):
             return None
         self._read_back(out)
+        self._last_match = (edges, pred.target_uv.double(), weight,
+                            g.patch_frame[edges.patch].clone())
         if self.learning is not None:
             t0 = time.perf_counter()
             self._feed_back(window, out, iters)
@@ -430,13 +455,17 @@ class VisualInertialOdometry(VisualOdometry):
     def _keyframe_step(self) -> None:
         """DPVO's culling (never more than ``max_keyframe_gap`` frames apart); the culled
         frame's state leaves with it (its IMU is re-cut across it from the raw samples)."""
+        before = list(self.graph.frame_ids)
         super()._keyframe_step()
         if self.vio_ready:
+            if self.prior is not None:
+                for k in [k for k, f in enumerate(before) if f not in self.graph.frame_ids][::-1]:
+                    self.prior = drop_prior_frame(self.prior, k)
             self._forget_states()
 
     def _retire_oldest(self) -> None:
-        """The oldest keyframe leaves: after initialisation, its IMU factor, bias prior and the
-        previous prior are marginalised into a prior on its successor."""
+        """The oldest keyframe leaves: after initialisation (``window_prior: marginal``) it is
+        marginalised into a prior on the remaining keyframes (see ``_marginal_prior``)."""
         if self.vio_ready and len(self.graph) >= 2:
             if self.vcfg.window_prior == "marginal":
                 self.prior = self._marginal_prior()
@@ -446,22 +475,38 @@ class VisualInertialOdometry(VisualOdometry):
             self._forget_states()
 
     def _marginal_prior(self) -> MarginalPrior | None:
-        """Prior on keyframe 1 left by marginalising keyframe 0 from its non-visual factors."""
-        two = self._window(n_frames=2, prior=self._prior_on_oldest())
+        """The prior left on the remaining keyframes by marginalising keyframe 0 (its pose,
+        velocity and bias, and its patches' inverse depths) with every factor touching them:
+        its patches' reprojection factors (the last solved round's matches), its IMU factor,
+        its bias prior and the previous prior, linearised at the current estimate."""
+        if self.prior is not None and 0 not in self.prior.frames:
+            log.warning("the window prior no longer touches the oldest keyframe; dropped")
+            self.prior = None
+        edges, target, weight = self._oldest_matches()
+        window = self._window(edges, target, weight, prior=self.prior)
         try:
-            prior = marginalize_oldest(two, self.solve_cfg).prior
+            return marginalize_oldest(window, self.solve_cfg).prior
         except AvioError as exc:
             log.warning("marginalisation failed (%s); the window keeps no prior", exc)
             return None
-        prior.b = np.zeros_like(prior.b)
-        return prior
 
-    def _prior_on_oldest(self) -> MarginalPrior | None:
-        """The current prior when it lies on keyframe 0 only (else None: it is dropped)."""
-        p = self.prior
-        if p is None or not np.array_equal(p.frames, [0]):
-            return None
-        return p
+    def _oldest_matches(self) -> tuple[Edges | None, torch.Tensor | None, torch.Tensor | None]:
+        """The last solved round's matches of the oldest keyframe's patches into frames still
+        in the window (its patches come first in the graph, so their indices hold)."""
+        g = self.graph
+        if self._last_match is None:
+            return None, None, None
+        edges, target, weight, src = self._last_match
+        live = torch.as_tensor(g.frame_ids, dtype=torch.long)
+        sel = (src == g.frame_ids[0]) & torch.isin(edges.dst_id, live)
+        sel &= edges.patch < g.n_patches
+        patch = edges.patch[sel]
+        if not bool((g.patch_frame[patch] == g.frame_ids[0]).all()):
+            return None, None, None  # the graph's patches moved: no visual factor enters
+        lut = {fid: k for k, fid in enumerate(g.frame_ids)}
+        dst_id = edges.dst_id[sel]
+        dst = torch.tensor([lut[int(f)] for f in dst_id.tolist()], dtype=torch.long)
+        return Edges(patch, dst, dst_id, edges.init_uv[sel]), target[sel], weight[sel]
 
     def _forget_states(self) -> None:
         live = set(self.graph.frame_ids)
@@ -632,5 +677,6 @@ class VisualInertialOdometry(VisualOdometry):
             super()._retire_oldest()
         self._forget_states()
         self.prior = None
+        self._last_match = None
         self.reinitialisations.append({"frame": int(frame_id), "reason": reason})
         log.warning("re-initialised the window at frame %d (%s)", frame_id, reason)

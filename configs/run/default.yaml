@@ -39,9 +39,10 @@ zero_velocity_sigma: 0.01
 first_rot_sigma: 0.001
 first_trans_sigma: 0.001
 first_vel_sigma: 0.1
-window_prior: anchor
+window_prior: marginal
 min_edges: 40
 max_median_residual_frac: 0.05
 max_speed: 20.0
 bias_prior_sigma_acc: 0.02
 bias_prior_sigma_gyro: 0.002
+bias_input: window_mean
