@@ -100,7 +100,8 @@ def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: 
                              "ONNX Runtime, about 2x faster on a CPU)")
     parser.add_argument("--edge-reuse-px", type=float, default=None,
                         help="learned: keep an edge's correlation while its start moves at most "
-                             "this many pixels (default 2; 0 recomputes every edge each frame)")
+                             "this many pixels (default: 2 with --mode vio, 0 with --mode vo; 0 "
+                             "recomputes every edge each frame)")
 
 
 def add_tracking_args(parser: argparse.ArgumentParser) -> None:

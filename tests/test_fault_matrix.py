@@ -15,9 +15,10 @@ from helpers import load_script
 
 from avio.config_io import load_config
 from avio.data import open_sequence
+from avio.data.csv_io import read_imu_csv
 from avio.data.synthetic import generate_sequence
 from avio.errors import AvioError
-from avio.eval.faults import CLEAR_ERROR, FAULTS, Fault, copy_sequence
+from avio.eval.faults import CLEAR_ERROR, FAULTS, Fault, NotFeasibleError, copy_sequence
 from avio.learning.checkpoint import load_frontend
 from avio.vio.visual_inertial import VioConfig
 
@@ -72,6 +73,30 @@ def test_injection_never_touches_the_original(short_seq: Path, tmp_path: Path) -
     assert _digest(short_seq) == before
     cut = copy_sequence(short_seq, tmp_path / "cut", max_frames=50)
     assert len(open_sequence(cut)) == 50
+
+
+def test_rotation_burst_re_renders_a_synthetic_copy_only(short_seq: Path,
+                                                         tmp_path: Path) -> None:
+    root = copy_sequence(short_seq, tmp_path / "s", max_frames=60)
+    burst = next(f for f in FAULTS if f.name == "sudden fast rotation")
+    inj = burst.inject(root, AT)
+    assert inj.note == "90 deg in 0.5 s at t=2.10 s"  # frame 40, 2 s after the first frame
+    a = read_imu_csv(short_seq / "mav0" / "imu0" / "data.csv")
+    b = read_imu_csv(root / "mav0" / "imu0" / "data.csv")
+    assert np.array_equal(a.t_ns, b.t_ns)  # the whole IMU, as in the copy
+    t = (a.t_ns - a.t_ns[0]) * 1e-9
+    assert np.array_equal(a.gyro[t <= 2.1], b.gyro[t <= 2.1])
+    during = (t > 2.1) & (t < 2.6)
+    assert np.linalg.norm(b.gyro - a.gyro, axis=1)[during].max() == pytest.approx(5.89, abs=0.01)
+    names = sorted(p.name for p in (root / "mav0" / "cam0" / "data").iterdir())
+    assert len(names) == 60
+    same = [(short_seq / "mav0/cam0/data" / n).read_bytes()
+            == (root / "mav0/cam0/data" / n).read_bytes() for n in names]
+    assert all(same[:41]) and not any(same[42:])  # frame 40 sits at the burst's start
+    other = copy_sequence(short_seq, tmp_path / "real", max_frames=40)
+    (other / "mav0" / "synthetic.yaml").unlink()  # as a real recording (EuRoC)
+    with pytest.raises(NotFeasibleError, match="not a synthetic sequence"):
+        burst.inject(other, AT - 10)
 
 
 def _matrix(short_seq: Path, out: Path, extra: list[str]) -> list[dict]:

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from helpers import load_script
 
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_yaml
 from avio.data.synthetic import generate_sequence
@@ -145,3 +146,32 @@ def test_shorter_sequence_is_a_prefix_of_a_longer_one(tmp_path):
         for sub in ("cam0", "depth0"):
             a = (tmp_path / "short/mav0" / sub / "data" / name).read_bytes()
             assert a == (tmp_path / "long/mav0" / sub / "data" / name).read_bytes()
+
+
+def test_rotation_burst_knobs_and_a_frame_limit(tmp_path):
+    args = ["--out", "o", "--rotation-burst-deg", "45", "--rotation-burst-s", "0.3",
+            "--rotation-burst-at-s", "0.2"]
+    cfg, _ = load_script("make_synthetic").parse_args(args)
+    burst = {"rotation_burst_deg": 45.0, "rotation_burst_s": 0.3, "rotation_burst_at_s": 0.2}
+    assert {k: getattr(cfg.knobs, k) for k in burst} == burst
+    s = generate_sequence(tmp_path / "a", "euroc_like", 0.5, seed=9, progress=False, frames=4,
+                          **TINY, **burst)
+    mav = tmp_path / "a" / "mav0"
+    assert s["frames"] == 4 and len(list((mav / "cam0" / "data").iterdir())) == 4
+    assert len((mav / "cam0" / "data.csv").read_text().splitlines()) == 1 + 4
+    assert len((mav / "imu0" / "data.csv").read_text().splitlines()) == 1 + 131  # all 0.5 s
+    cfg = yaml.safe_load((mav / "synthetic.yaml").read_text())
+    assert cfg["seconds"] == 0.5 and cfg["knobs"]["rotation_burst_deg"] == 45.0
+    # The whole sequence: the same IMU and the same first frames.
+    generate_sequence(tmp_path / "b", cfg["preset"], cfg["seconds"], cfg["seed"],
+                      progress=False, **cfg["knobs"])
+    da, db = _digest(tmp_path / "a"), _digest(tmp_path / "b")
+    assert len(db) == len(da) + 2 * 6
+    assert all(db[k] == v for k, v in da.items() if not k.endswith("data.csv")
+               or k.startswith("mav0/imu0") or k.startswith("mav0/state"))
+    # Without a burst, synthetic.yaml records no burst knob (the bytes of before).
+    generate_sequence(tmp_path / "c", "euroc_like", 0.2, seed=9, progress=False, **TINY)
+    assert "rotation_burst_s" not in (tmp_path / "c" / "mav0" / "synthetic.yaml").read_text()
+    for bad in (0, 11):
+        with pytest.raises(ConfigError, match="frames must lie in"):
+            generate_sequence(tmp_path / "x", "euroc_like", 0.5, frames=bad, **TINY)

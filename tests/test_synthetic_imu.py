@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import gtsam
 import numpy as np
 import pytest
@@ -11,16 +14,18 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise
-from avio.data.synthetic import generate_sequence
+from avio.data.synthetic import Knobs, generate_sequence, plan_sequence
 from avio.data.synthetic.imu_synth import synthesize_imu
 from avio.data.synthetic.motion import random_trajectory
 from avio.data.synthetic.presets import PRESETS, get_preset
 from avio.data.synthetic.scene import build_scene
 from avio.data.types import ImuNoise
+from avio.errors import ArgumentError, ConfigError
 from avio.geometry import so3 as so3_torch
 from avio.geometry.so3_np import so3_exp, so3_right_jacobian
 
 SMALL = {"width": 64, "height": 40, "texture_size": 64, "texture_set": "brick,grass"}
+BURST = {"rotation_burst_deg": 90.0, "rotation_burst_s": 0.5, "rotation_burst_at_s": 5.0}
 
 
 @pytest.fixture(scope="module")
@@ -32,6 +37,8 @@ def sequences(tmp_path_factory) -> dict:
         "euroc_clean": ("euroc_like", {"imu_noise": 0.0}),
         "euroc_interval": ("euroc_like", {"imu_noise": 0.0, "imu_sampling": "interval"}),
         "tumvi_interval": ("tumvi_like", {"imu_noise": 0.0, "imu_sampling": "interval"}),
+        "euroc_burst_interval": ("euroc_like", {"imu_noise": 0.0, "imu_sampling": "interval",
+                                                **BURST}),
     }
     out = {}
     for name, (preset, kn) in cases.items():
@@ -81,11 +88,29 @@ def test_preintegration_noise_free_instant_sampling(sequences):
     assert err[:, 2].max() < 1e-3
 
 
-@pytest.mark.parametrize("name, tol_p", [("euroc_interval", 2e-5), ("tumvi_interval", 5e-4)])
+# The burst (90 deg in 0.5 s, 5.9 rad/s): GTSAM's first-order update of its rotation tangent
+# leaves ~1e-4 rad and 7e-5 m over a window through it; the samples themselves are exact
+# (test_burst_interval_gyro_composes_to_the_true_rotation).
+@pytest.mark.parametrize("name, tol_p", [("euroc_interval", 2e-5), ("tumvi_interval", 5e-4),
+                                         ("euroc_burst_interval", 1.5e-4)])
 def test_preintegration_noise_free_interval_sampling_is_tight(sequences, name, tol_p):
     err = _preintegration_errors(sequences[name])
     assert err[:, 0].max() < tol_p
     assert err[:, 1].max() < 20 * tol_p
+
+
+def test_burst_interval_gyro_composes_to_the_true_rotation(sequences):
+    mav = sequences["euroc_burst_interval"]
+    imu = read_imu_csv(mav / "imu0" / "data.csv")
+    gt = read_groundtruth(mav / "state_groundtruth_estimate0" / "data.csv")
+    i0, i1 = 4 * 200, 6 * 200  # 4 s to 6 s, the burst at 5 - 5.5 s
+    R = gt.R_wb[i0]
+    for k in range(i0, i1):
+        dt = (imu.t_ns[k + 1] - imu.t_ns[k]) * 1e-9
+        R = R @ Rotation.from_rotvec((imu.gyro[k] - gt.bg[k]) * dt).as_matrix()
+    assert np.linalg.norm(Rotation.from_matrix(R.T @ gt.R_wb[i1]).as_rotvec()) < 1e-9
+    rate = np.linalg.norm(imu.gyro[i0:i1] - gt.bg[i0:i1], axis=1)
+    assert rate.max() > 5.0  # the burst's 5.9 rad/s plus the slow motion's own rate
 
 
 def test_ground_truth_biases_and_sensor_yaml(sequences):
@@ -134,6 +159,95 @@ def test_analytic_derivatives_match_finite_differences(preset, seed):
     np.testing.assert_allclose(c.a_w, (b.v_w - a.v_w) / (2 * h), atol=1e-6)
     np.testing.assert_allclose(np.einsum("nji,njk->nik", c.R_wb, c.R_wb),
                                np.tile(np.eye(3), (301, 1, 1)), atol=1e-12)
+
+
+@functools.cache
+def _base_trajectory():
+    return _trajectory("euroc_like", 0)[1]
+
+
+def _burst_times(t0: float, seconds: float) -> np.ndarray:
+    return np.linspace(max(t0 - 0.2, 0.0), t0 + seconds + 0.2, 241)
+
+
+@settings(max_examples=40, deadline=None)
+@given(t0=st.floats(0.0, 25.0), seconds=st.floats(0.05, 2.0),
+       deg=st.floats(-170.0, 170.0).filter(lambda d: abs(d) > 1.0))
+def test_yaw_burst_rate_is_exact_and_turns_by_its_angle(t0, seconds, deg):
+    base = _base_trajectory()
+    rad = np.radians(deg)
+    tr = dataclasses.replace(base, burst_t0=t0, burst_s=seconds, burst_rad=rad)
+    t = _burst_times(t0, seconds)
+    h = 1e-5
+    a, b, c, c0 = tr.evaluate(t - h), tr.evaluate(t + h), tr.evaluate(t), base.evaluate(t)
+    w_fd = Rotation.from_matrix(np.einsum("nji,njk->nik", a.R_wb, b.R_wb)).as_rotvec() / (2 * h)
+    peak = 1.875 * abs(rad) / seconds  # s'(1/2) = 15/8 for s(u) = u^3 (10 - 15 u + 6 u^2)
+    # Central differences: truncation ~ h^2 / 6 x 60 |rad| / seconds^3, < 1e-6 of the peak.
+    np.testing.assert_allclose(c.omega_b, w_fd, rtol=0, atol=1e-6 * peak + 1e-7)
+    # The burst turns about world z only: R R0^T = Rz(turn), from 0 before to rad after.
+    turn = Rotation.from_matrix(np.einsum("nij,nkj->nik", c.R_wb, c0.R_wb)).as_rotvec()
+    np.testing.assert_allclose(turn[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(turn[t <= t0, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(turn[t >= t0 + seconds, 2], rad, atol=1e-12)
+    assert np.all(np.diff(turn[:, 2]) * np.sign(rad) >= -1e-12)  # monotonic
+    # The extra body rate is the yaw rate about the (tilted) world z: its norm is |s'| rad / s.
+    extra = np.linalg.norm(c.omega_b - c0.omega_b, axis=1)
+    assert extra.max() <= peak * (1 + 1e-12)
+    mid = tr.evaluate(np.array([t0 + 0.5 * seconds])).omega_b - base.evaluate(
+        np.array([t0 + 0.5 * seconds])).omega_b
+    assert np.linalg.norm(mid) == pytest.approx(peak, rel=1e-9)
+    # Orientation only: the position, velocity and acceleration are the burst-free ones.
+    for name in ("p_wb", "v_w", "a_w"):
+        assert np.array_equal(getattr(c, name), getattr(c0, name))
+
+
+def test_zero_burst_changes_nothing():
+    base = _base_trajectory()
+    t = np.linspace(0.0, 30.0, 3001)
+    s0 = base.evaluate(t)
+    for tr in (dataclasses.replace(base, burst_t0=4.0, burst_s=1.0, burst_rad=0.0),
+               dataclasses.replace(base, burst_t0=4.0, burst_s=0.0, burst_rad=0.0)):
+        s1 = tr.evaluate(t)
+        for f in dataclasses.fields(s0):
+            assert np.array_equal(getattr(s1, f.name), getattr(s0, f.name))
+    # Knobs: the other burst knobs do nothing without an angle, and are then not recorded.
+    kn = Knobs(rotation_burst_s=2.0, rotation_burst_at_s=1.0)
+    p0, p1 = plan_sequence("euroc_like", 2.0, 3, Knobs()), plan_sequence("euroc_like", 2.0, 3, kn)
+    assert p1.trajectory.burst_rad == 0.0
+    for name in ("R_wb", "omega_b", "p_wb"):
+        assert np.array_equal(getattr(p1.states, name), getattr(p0.states, name))
+    assert np.array_equal(p1.imu.gyro, p0.imu.gyro) and np.array_equal(p1.imu.acc, p0.imu.acc)
+    assert kn.to_dict() == Knobs().to_dict() and "rotation_burst_s" not in kn.to_dict()
+    assert Knobs(rotation_burst_deg=30.0).to_dict()["rotation_burst_at_s"] == 5.0
+
+
+def test_burst_knobs_reach_the_imu():
+    kn = Knobs(imu_noise=0.0, imu_bias=0.0, **BURST)
+    p0 = plan_sequence("euroc_like", 8.0, 4, Knobs(imu_noise=0.0, imu_bias=0.0))
+    p1 = plan_sequence("euroc_like", 8.0, 4, kn)
+    assert p1.trajectory.burst_rad == pytest.approx(np.pi / 2)
+    extra = np.linalg.norm(p1.imu.gyro - p0.imu.gyro, axis=1)
+    t = p1.states.t
+    assert np.all(extra[(t <= 5.0) | (t >= 5.5)] == 0)
+    assert extra.max() == pytest.approx(1.875 * np.pi / 2 / 0.5, rel=1e-3)  # 5.9 rad/s
+    # A pure rotation: the specific force is the same vector, seen from the turned body.
+    assert np.array_equal(p1.imu.acc[t <= 5.0], p0.imu.acc[t <= 5.0])
+    f0 = np.einsum("nij,nj->ni", p0.states.R_wb, p0.imu.acc)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", p1.states.R_wb, p1.imu.acc), f0,
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("values, match", [
+    ({"rotation_burst_s": -0.5}, "rotation_burst_s must be positive"),
+    ({"rotation_burst_s": 0.0, "rotation_burst_deg": 90.0}, "rotation_burst_s must be positive"),
+    ({"rotation_burst_at_s": -1.0}, "rotation_burst_at_s"),
+    ({"rotation_burst_deg": float("nan")}, "rotation_burst_deg must be finite"),
+])
+def test_bad_burst_knobs_raise_config_error(values, match):
+    with pytest.raises(ConfigError, match=match):
+        Knobs.from_dict(values)
+    with pytest.raises(ArgumentError, match="positive duration"):
+        dataclasses.replace(_base_trajectory(), burst_s=0.0, burst_rad=1.0)
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

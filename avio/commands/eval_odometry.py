@@ -48,7 +48,7 @@ class OdometryEvalConfig:
     iterations: int = 1  # learned: network calls per round
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
     encoder_runtime: Literal["onnx", "torch"] = "onnx"  # learned: what runs the encoder
-    edge_reuse_px: float | None = None  # learned: None = the front end's default (2 px)
+    edge_reuse_px: float | None = None  # learned: None = the mode's default (vio 2 px, vo 0)
     start: int = 0  # first frame of every sequence
     max_frames: int | None = None
     out: str = "outputs/eval_odometry"  # folder for the trajectories
@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
                                cfg.iterations if learned else 1, seq=seq,
                                input_size=cfg.input_size if learned else None,
                                encoder_runtime=cfg.encoder_runtime,
-                               edge_reuse_px=cfg.edge_reuse_px if learned else None)
+                               edge_reuse_px=cfg.edge_reuse_px if learned else None,
+                               mode=cfg.mode)
             if cfg.mode == "vio":
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
                                  backend=cfg.backend, imu_bias=cfg.imu_bias)

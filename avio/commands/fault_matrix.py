@@ -228,9 +228,9 @@ POLICY = (
     "linear interpolation (`avio/data/imu_repair.py`). Timestamps that go backwards, a longer "
     "IMU gap, a calibration whose resolution the images do not have, empty files and bad "
     "configs or weights stop with a clear error naming the file. Image content faults (black, "
-    "white, blurred, textureless frames) and a clock offset are left to the tracker: they are "
-    "expected to degrade the run, not to stop it (re-initialisations, if any, are in the "
-    "detail column).")
+    "white, blurred, textureless frames), a sudden fast rotation and a clock offset are left to "
+    "the tracker: they are expected to degrade the run, not to stop it (re-initialisations, "
+    "if any, are in the detail column).")
 
 
 def _num(x: float | None) -> str:

@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     config = build_config(args)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
-                             edge_reuse_px=args.edge_reuse_px)
+                             edge_reuse_px=args.edge_reuse_px, mode=args.mode)
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
     learner, switches = None, None
     if args.learn:

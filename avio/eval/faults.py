@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 from avio.data.sequence import asl_mav0
 from avio.errors import ConfigError, DataError
@@ -432,6 +433,58 @@ def _pause_samples(csv: Path, t_split: int, pause: int, repeat: bool) -> None:
                                             for r in after])
 
 
+# --------------------------------------------------------------------------- fast rotation
+
+#: The sudden fast rotation: a 90 deg yaw (a pan of the camera) in 0.5 s, a quintic
+#: smoothstep peaking at 1.875 x 90 deg / 0.5 s = 337.5 deg/s (5.9 rad/s, a third of the
+#: ADIS16448's full scale), about 130 px of image motion per frame at 752x480.
+BURST_DEG, BURST_S = 90.0, 0.5
+
+
+def _rotation_burst(root: Path, k: int) -> Injected:
+    """Re-render the copy (preset, seed, length and knobs of its ``synthetic.yaml``, only its
+    frames) with a yaw burst starting at frame ``k`` (moved earlier to end 0.25 s before the
+    last frame). Needs a synthetic sequence; the frames before the burst come out unchanged
+    (checked against the copy's ground truth)."""
+    # Imported here: the renderer (scipy, scikit-image) loads only for this fault.
+    from avio.data.synthetic import generate_sequence
+
+    mav0 = asl_mav0(root)
+    spec_path = mav0 / "synthetic.yaml"
+    if not spec_path.is_file():
+        raise NotFeasibleError(spec_path, "not a synthetic sequence (no synthetic.yaml to "
+                               "re-render it from)")
+    spec = yaml.safe_load(spec_path.read_text())
+    _, frames = _split_csv(_cam(root) / "data.csv")
+    gt = mav0 / "state_groundtruth_estimate0" / "data.csv"
+    _, gt_rows = _split_csv(gt)
+    t_imu0 = _stamp(_split_csv(_imu_csv(root))[1][0])
+    t_first, t_k, t_last = ((_stamp(frames[i]) - t_imu0) * 1e-9 for i in (0, k, -1))
+    t0 = max(t_first, min(t_k, t_last - BURST_S - 0.25))
+    if t0 + BURST_S + 0.25 > t_last:
+        raise NotFeasibleError(_cam(root) / "data.csv", "too few frames for the burst")
+    knobs = {**spec["knobs"], "rotation_burst_deg": BURST_DEG, "rotation_burst_s": BURST_S,
+             "rotation_burst_at_s": round(t0, 3)}
+    tmp = root.parent / f".{root.name}.burst"
+    try:
+        try:
+            generate_sequence(tmp, spec["preset"], spec["seconds"], spec["seed"],
+                              overwrite=True, progress=False, frames=len(frames), **knobs)
+        except ConfigError as exc:  # e.g. knobs of another generator version
+            raise NotFeasibleError(spec_path, f"cannot re-render it: {exc}") from None
+        _, new_gt = _split_csv(asl_mav0(tmp) / "state_groundtruth_estimate0" / "data.csv")
+        t_burst = t_imu0 + int(round(t0 * 1e9))
+        before = [r for r in gt_rows if _stamp(r) < t_burst]
+        if new_gt[: len(before)] != before:
+            raise NotFeasibleError(gt, "re-rendering from synthetic.yaml does not reproduce "
+                                   "the sequence (rendered by another generator version?)")
+        shutil.rmtree(mav0)  # unlinks the hard links: the original is untouched
+        os.replace(asl_mav0(tmp), mav0)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return Injected(root, note=f"{BURST_DEG:g} deg in {BURST_S:g} s at t={t0:.2f} s")
+
+
 # --------------------------------------------------------------------------- the list
 
 FAULTS: tuple[Fault, ...] = (
@@ -453,6 +506,8 @@ FAULTS: tuple[Fault, ...] = (
     Fault("motion-blurred images", DEGRADED, _motion_blur, "5 frames smeared over 25 px"),
     Fault("no-texture stretch", DEGRADED, _no_texture, "20 frames (1 s) blurred flat"),
     Fault("standing still", RECOVERED, _standing_still, "3 s more at rest before the motion"),
+    Fault("sudden fast rotation", DEGRADED, _rotation_burst,
+          "synthetic only: re-rendered with a 90 deg yaw in 0.5 s (peak 5.9 rad/s)"),
     Fault("calibration of another resolution", CLEAR_ERROR, _wrong_resolution,
           "cam0/sensor.yaml says 640x480", quick=True),
     Fault("empty CSV", CLEAR_ERROR, _empty_imu_csv, "imu0/data.csv of 0 bytes"),
@@ -473,8 +528,6 @@ FAULTS: tuple[Fault, ...] = (
 
 #: Faults of issue 18 that the matrix leaves out, and why.
 OMITTED: tuple[tuple[str, str], ...] = (
-    ("sudden fast rotation", "not feasible here: the synthetic renderer has no rotation-burst "
-     "knob (aggressiveness scales the whole trajectory) and the EuRoC excerpts have none"),
     ("learning: non-finite loss, exploding updates, kill -9 + --resume, disk full",
      "tested outside the matrix, in tests/test_learning_online.py: a non-finite or exploding "
      "loss is skipped and persistent ones roll the weights back; adapt.py killed with SIGKILL "

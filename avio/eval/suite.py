@@ -111,6 +111,7 @@ class SyntheticCase:
         spec = dataclasses.asdict(self)
         spec.pop("name")
         spec.pop("role")
+        spec["knobs"] = self.knobs.to_dict()  # no burst knobs unless a burst: keys as before
         return hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
 
 
@@ -283,7 +284,7 @@ def run_trial(trial: Trial) -> dict:
     check_device(trial.device)
     set_threads(trial.threads)
     m = METHODS[trial.method]
-    frontend = make_frontend(m.frontend)
+    frontend = make_frontend(m.frontend, mode=m.mode)
     config = trial.tracking_config()
     with open_sequence(trial.path) as seq:
         if m.mode == "vio":

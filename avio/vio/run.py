@@ -27,16 +27,23 @@ FRONTENDS = ("learned", "klt")
 def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
                   seq: Sequence | None = None,
                   input_size: tuple[int, int] | None = None, encoder_runtime: str = "onnx",
-                  edge_reuse_px: float | None = None) -> Frontend:
+                  edge_reuse_px: float | None = None, mode: str = "vio") -> Frontend:
     """The front end called ``name``: ``learned`` (shipped or given weights, at most
     ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime``, an
-    edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the front
-    end's default), ``klt``, or ``oracle`` (exact matches from the ground truth of ``seq``,
-    synthetic data only)."""
+    edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the
+    default of ``mode``), ``klt``, or ``oracle`` (exact matches from the ground truth of
+    ``seq``, synthetic data only).
+
+    The reuse is on by default for VIO only: visual-only odometry has no IMU to absorb the
+    reused edges' staleness (MH_01 Sim(3), seeds 0 and 1: 0.056 / 0.054 m with 2 px against
+    0.017 / 0.018 m with none; VIO: 0.012 m either way)."""
     if name == "learned":
         from avio.frontend.learned import DEFAULT_EDGE_REUSE_PX, LearnedFrontend
 
-        reuse = DEFAULT_EDGE_REUSE_PX if edge_reuse_px is None else edge_reuse_px
+        if edge_reuse_px is None:
+            reuse = DEFAULT_EDGE_REUSE_PX if mode == "vio" else 0.0
+        else:
+            reuse = edge_reuse_px
         return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
                                encoder_runtime=encoder_runtime, edge_reuse_px=reuse)
     if (weights is not None or iterations != 1 or input_size is not None

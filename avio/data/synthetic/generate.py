@@ -80,6 +80,10 @@ def plan_sequence(preset: str, seconds: float, seed: int, knobs: Knobs) -> Seque
     n_imu = LEAD_SAMPLES * 2 + (n_frames - 1) * FRAME_STRIDE + 1
     traj = random_trajectory(rng, pre.motion, scene.free_lo, scene.free_hi,
                              (n_imu - 1) / IMU_RATE_HZ, knobs.aggressiveness, scene.view_yaw)
+    if knobs.rotation_burst_deg != 0:  # no random draws: the rest of the sequence is unchanged
+        traj = dataclasses.replace(traj, burst_t0=knobs.rotation_burst_at_s,
+                                   burst_s=knobs.rotation_burst_s,
+                                   burst_rad=float(np.radians(knobs.rotation_burst_deg)))
     sens = pre.sensor
     bg0 = rng.standard_normal(3) * sens.gyro_bias_sigma * knobs.imu_bias
     ba0 = rng.standard_normal(3) * sens.acc_bias_sigma * knobs.imu_bias
@@ -101,16 +105,17 @@ def plan_sequence(preset: str, seconds: float, seed: int, knobs: Knobs) -> Seque
     )
 
 
-def _write_metadata(mav: Path, plan: SequencePlan) -> None:
-    """Calibration files and CSVs (everything but the images)."""
+def _write_metadata(mav: Path, plan: SequencePlan, n_frames: int) -> None:
+    """Calibration files and CSVs (everything but the images) listing the first ``n_frames``
+    frames."""
     for sub in ("cam0/data", "depth0/data", "imu0", "state_groundtruth_estimate0"):
         (mav / sub).mkdir(parents=True)
     cam, noise, st = plan.camera, plan.preset.sensor.noise, plan.states
     writer.write_cam_yaml(mav / "cam0" / "sensor.yaml", EUROC_T_BC, cam, CAMERA_RATE_HZ)
     writer.write_depth_yaml(mav / "depth0" / "sensor.yaml", EUROC_T_BC, cam, CAMERA_RATE_HZ)
     writer.write_imu_yaml(mav / "imu0" / "sensor.yaml", noise)
-    writer.write_frame_csv(mav / "cam0" / "data.csv", plan.t_frame_ns)
-    writer.write_frame_csv(mav / "depth0" / "data.csv", plan.t_frame_ns)
+    writer.write_frame_csv(mav / "cam0" / "data.csv", plan.t_frame_ns[:n_frames])
+    writer.write_frame_csv(mav / "depth0" / "data.csv", plan.t_frame_ns[:n_frames])
     writer.write_imu_csv(mav / "imu0" / "data.csv", plan.t_imu_ns, plan.imu.gyro, plan.imu.acc)
     writer.write_groundtruth_csv(mav / "state_groundtruth_estimate0" / "data.csv",
                                  plan.t_imu_ns, st.p_wb, st.R_wb, st.v_w, plan.imu.bg,
@@ -118,7 +123,7 @@ def _write_metadata(mav: Path, plan: SequencePlan) -> None:
     writer.write_config(mav / "synthetic.yaml", {
         "generator": "avio.data.synthetic", "version": 1, "preset": plan.preset.name,
         "seconds": plan.seconds, "seed": plan.seed, "scene": plan.scene.name,
-        "textures": list(plan.texture_names), "knobs": dataclasses.asdict(plan.knobs),
+        "textures": list(plan.texture_names), "knobs": plan.knobs.to_dict(),
     })
 
 
@@ -201,13 +206,16 @@ def generate_sequence(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    frames: int | None = None,
     **knobs,
 ) -> dict:
     """Render a synthetic sequence to ``out_dir/mav0`` (ASL layout) and return a summary dict.
 
     ``knobs`` are the fields of :class:`Knobs`. The same preset, seconds, seed and knobs give
     identical bytes whatever ``workers`` is, and a shorter sequence is a prefix of a longer
-    one. The sequence is written to a temporary sibling folder and renamed when complete.
+    one. ``frames`` renders and lists only the first frames (IMU, ground truth and
+    ``synthetic.yaml`` still cover ``seconds``), as in a cut copy (``avio.eval.faults``). The
+    sequence is written to a temporary sibling folder and renamed when complete.
     """
     t_start = time.perf_counter()
     kn = Knobs.from_dict(knobs)
@@ -218,13 +226,17 @@ def generate_sequence(
         raise ConfigError(f"{out_dir} exists (pass overwrite=True / --overwrite)")
     plan = plan_sequence(preset, seconds, seed, kn)
     n_frames = len(plan.frame_index)
+    if frames is not None:
+        if not 1 <= frames <= n_frames:
+            raise ConfigError(f"frames must lie in [1, {n_frames}], got {frames}")
+        n_frames = frames
 
     tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     try:
         mav = tmp / "mav0"
-        _write_metadata(mav, plan)
+        _write_metadata(mav, plan, n_frames)
         renderer = Renderer(plan.scene, build_atlas(plan.texture_names, kn.texture_size),
                             plan.camera)
         _JOB.clear()

@@ -1,8 +1,10 @@
-"""The generator's knobs: image size, scene, textures and the domain-shift controls."""
+"""The generator's knobs: image size, scene, textures, the domain-shift controls and an optional
+sudden fast turn (the fault matrix's rotation burst)."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from avio.data.synthetic.imu_synth import SAMPLINGS
@@ -35,6 +37,22 @@ class Knobs:
     imu_noise: float = _knob(1.0, "scale of the white noise and bias random walk")
     imu_bias: float = _knob(1.0, "scale of the random initial biases")
     imu_sampling: str = _knob("instant", "'instant' (analytic) or 'interval' (GTSAM-exact, tests)")
+    rotation_burst_deg: float = _knob(0.0, "extra yaw of a sudden fast turn (deg, 0 = none)")
+    rotation_burst_s: float = _knob(0.5, "its duration (s; a quintic smoothstep, peak rate "
+                                    "1.875 x deg / duration)")
+    rotation_burst_at_s: float = _knob(5.0, "its start (s after the first IMU sample)")
+
+    def to_dict(self) -> dict:
+        """The knobs as a dict, leaving out the rotation-burst knobs when there is no burst.
+
+        What ``synthetic.yaml`` records and cache keys hash: sequences without a burst keep the
+        bytes and keys they had before the burst knobs existed (missing knobs take defaults).
+        """
+        values = dataclasses.asdict(self)
+        if self.rotation_burst_deg == 0:
+            for name in BURST_KNOBS:
+                values.pop(name)
+        return values
 
     @classmethod
     def from_dict(cls, values: dict) -> Knobs:
@@ -61,3 +79,13 @@ class Knobs:
             raise ConfigError(f"imu_sampling must be one of {SAMPLINGS}")
         if not 0.0 <= self.vignetting < 1.0:
             raise ConfigError("vignetting must be in [0, 1)")
+        if not math.isfinite(self.rotation_burst_deg):
+            raise ConfigError("rotation_burst_deg must be finite")
+        if not (self.rotation_burst_s > 0 and math.isfinite(self.rotation_burst_s)):
+            raise ConfigError(f"rotation_burst_s must be positive, got {self.rotation_burst_s}")
+        if not (self.rotation_burst_at_s >= 0 and math.isfinite(self.rotation_burst_at_s)):
+            raise ConfigError(f"rotation_burst_at_s must be >= 0, got {self.rotation_burst_at_s}")
+
+
+#: The rotation-burst knobs (recorded only when there is a burst, see :meth:`Knobs.to_dict`).
+BURST_KNOBS = ("rotation_burst_deg", "rotation_burst_s", "rotation_burst_at_s")

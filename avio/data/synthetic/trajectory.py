@@ -3,8 +3,9 @@
 Position is a centre plus a sum of sinusoids; orientation is
 ``R_wb = Rz(yaw) Exp(tilt) B`` with ``B`` the hover attitude (EuRoC-like: body x up, camera
 forward) and yaw and tilt sums of sinusoids, all evaluated at a warped time whose rate is zero
-while hovering and rises with a quintic smoothstep, so the platform rests, then starts. All
-derivatives are analytic, so the IMU synthesised from them is exact up to float rounding.
+while hovering and rises with a quintic smoothstep, so the platform rests, then starts. An
+optional yaw burst (a fault of the fault matrix) adds a quintic-smoothstep turn in real time.
+All derivatives are analytic, so the IMU synthesised from them is exact up to float rounding.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from avio.errors import ArgumentError
 from avio.geometry.so3_np import so3_exp, so3_right_jacobian
 
 # Hover attitude: body x along world up, body z (EuRoC camera optical axis) along world x.
@@ -66,6 +68,19 @@ def time_warp(t: np.ndarray, hover_s: float, ramp_s: float) -> tuple[np.ndarray,
     return tau, e, de
 
 
+def smoothstep_turn(t: np.ndarray, t0: float, seconds: float, angle: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Angle and rate of a turn by ``angle`` over ``[t0, t0 + seconds]`` (quintic smoothstep).
+
+    ``angle * s(u)``, ``u = (t - t0) / seconds``, ``s = u^3 (10 - 15 u + 6 u^2)``: C2, so the
+    rate and the angular acceleration are continuous; the peak rate is ``15/8 angle / seconds``.
+    """
+    u = np.clip((t - t0) / seconds, 0.0, 1.0)
+    inside = (u > 0) & (u < 1)
+    rate = np.where(inside, angle * 30 * u * u * (1 - u) ** 2 / seconds, 0.0)
+    return angle * u**3 * (10 - 15 * u + 6 * u * u), rate
+
+
 @dataclass(frozen=True)
 class TrajectoryState:
     """Body states at times ``t`` (s): pose, world velocity and acceleration, body rate."""
@@ -82,7 +97,10 @@ class TrajectoryState:
 class Trajectory:
     """``p = centre + S_p(tau)``, ``R = Rz(yaw0 + S_yaw(tau)) Exp(tilt0 + S_tilt(tau)) B``.
 
-    ``tau`` is the warped time of :func:`time_warp`, so the motion starts from rest.
+    ``tau`` is the warped time of :func:`time_warp`, so the motion starts from rest. A yaw
+    burst (``burst_rad`` over ``burst_s`` seconds from real time ``burst_t0``, see
+    :func:`smoothstep_turn`) adds to the yaw; with ``burst_rad == 0`` (the default) it is not
+    evaluated at all, so trajectories without one are bit-identical to before it existed.
     """
 
     centre: np.ndarray  # (3,)
@@ -94,6 +112,13 @@ class Trajectory:
     hover_s: float
     ramp_s: float
     base: np.ndarray = field(default_factory=HOVER_B.copy)
+    burst_t0: float = 0.0  # s, real time (not warped), from the trajectory's start
+    burst_s: float = 0.5
+    burst_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.burst_rad != 0 and not self.burst_s > 0:
+            raise ArgumentError(f"a yaw burst needs a positive duration, got {self.burst_s}")
 
     def evaluate(self, t: np.ndarray) -> TrajectoryState:
         """States at times ``t`` (seconds from the trajectory start), all analytic."""
@@ -107,6 +132,9 @@ class Trajectory:
         y, dy, _ = self.yaw.evaluate(tau)
         yaw = self.yaw0 + y[:, 0]
         dyaw = (dy * e)[:, 0]
+        if self.burst_rad != 0:
+            turn, rate = smoothstep_turn(t, self.burst_t0, self.burst_s, self.burst_rad)
+            yaw, dyaw = yaw + turn, dyaw + rate
         g, dg, _ = self.tilt.evaluate(tau)
         phi = self.tilt0[None] + g
         dphi = dg * e
