@@ -64,11 +64,18 @@ def marginal_information(window: Window, config: SolveConfig
     H = A.T @ A
     g = A.T @ b
     n_m = sum(built.dims[k] for k in m_keys)
-    Hmm, Hms, Hss = H[:n_m, :n_m], H[:n_m, n_m:], H[n_m:, n_m:]
-    Hmm_inv = np.linalg.pinv(Hmm, hermitian=True)
-    H_s = Hss - Hms.T @ Hmm_inv @ Hms
-    g_s = g[n_m:] - Hms.T @ Hmm_inv @ g[:n_m]
-    return s_keys, 0.5 * (H_s + H_s.T), g_s, built.dims
+    H_s, g_s = schur_complement(H, g, np.arange(n_m), np.arange(n_m, H.shape[0]))
+    return s_keys, H_s, g_s, built.dims
+
+
+def schur_complement(H: np.ndarray, g: np.ndarray, drop: np.ndarray, keep: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The information (H', g') of the ``keep`` coordinates once ``drop`` is marginalised out
+    of the Gaussian (H, g): H' = H_kk - H_kd H_dd^+ H_dk, g' = g_k - H_kd H_dd^+ g_d."""
+    Hdd_inv = np.linalg.pinv(H[np.ix_(drop, drop)], hermitian=True)
+    Hkd = H[np.ix_(keep, drop)]
+    H_s = H[np.ix_(keep, keep)] - Hkd @ Hdd_inv @ Hkd.T
+    return 0.5 * (H_s + H_s.T), g[keep] - Hkd @ Hdd_inv @ g[drop]
 
 
 def marginalize_oldest(window: Window, config: SolveConfig) -> Window:
@@ -124,11 +131,7 @@ def drop_prior_frame(prior: MarginalPrior, k: int) -> MarginalPrior:
     n = frames.size * STATE_DIM
     d = np.arange(m * STATE_DIM, (m + 1) * STATE_DIM)
     s = np.setdiff1d(np.arange(n), d)
-    H = prior.A.T @ prior.A
-    g = prior.A.T @ prior.b
-    Hdd_inv = np.linalg.pinv(H[np.ix_(d, d)], hermitian=True)
-    Hsd = H[np.ix_(s, d)]
-    A, b = jacobian_form(H[np.ix_(s, s)] - Hsd @ Hdd_inv @ Hsd.T, g[s] - Hsd @ Hdd_inv @ g[d])
+    A, b = jacobian_form(*schur_complement(prior.A.T @ prior.A, prior.A.T @ prior.b, d, s))
     keep = np.arange(frames.size) != m
     return MarginalPrior(frames=shift(frames[keep]), A=A, b=b, R_lin=prior.R_lin[keep],
                          t_lin=prior.t_lin[keep], v_lin=prior.v_lin[keep],

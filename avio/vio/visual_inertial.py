@@ -300,10 +300,11 @@ class VisualInertialOdometry(VisualOdometry):
         if matched is None or len(matched[0]) < self.vcfg.min_edges:
             return None
         edges, pred, weight = matched
+        target = pred.target_uv.double()
         if detect_still:
-            self._detect_still(edges, pred.target_uv.double())
+            self._detect_still(edges, target)
         t0 = time.perf_counter()
-        window = self._window(edges, pred.target_uv.double(), weight, prior=self.prior)
+        window = self._window(edges, target, weight, prior=self.prior)
         try:
             out = self._solve(window, iters)
         except AvioError as exc:
@@ -311,11 +312,10 @@ class VisualInertialOdometry(VisualOdometry):
             self.times.add("solver", t0)
             return None
         self.times.add("solver", t0)
-        if not self._plausible(out, edges, pred.target_uv.double()):
+        if not self._plausible(out, edges, target):
             return None
         self._read_back(out)
-        self._last_match = (edges, pred.target_uv.double(), weight,
-                            g.patch_frame[edges.patch].clone())
+        self._last_match = (edges, target, weight, g.patch_frame[edges.patch].clone())
         if self.learning is not None:
             t0 = time.perf_counter()
             self._feed_back(window, out, iters)

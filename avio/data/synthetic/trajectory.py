@@ -51,6 +51,16 @@ class Sinusoids:
         return Sinusoids(self.amp, self.freq_hz * k, self.phase)
 
 
+def quintic_smoothstep(u: np.ndarray, span: float, scale: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """``scale * s(u)``, ``s(u) = u^3 (10 - 15 u + 6 u^2)``, of ``u`` in [0, 1] (clipped
+    already), and its rate in time for ``u = (t - t0) / span``: C2, flat at both ends, peak
+    rate ``15/8 scale / span``."""
+    inside = (u > 0) & (u < 1)
+    rate = np.where(inside, scale * 30 * u * u * (1 - u) ** 2 / span, 0.0)
+    return scale * u**3 * (10 - 15 * u + 6 * u * u), rate
+
+
 def time_warp(t: np.ndarray, hover_s: float, ramp_s: float) -> tuple[np.ndarray, ...]:
     """Warped time tau(t) with rate e = dtau/dt rising from 0 to 1 (quintic smoothstep).
 
@@ -61,9 +71,7 @@ def time_warp(t: np.ndarray, hover_s: float, ramp_s: float) -> tuple[np.ndarray,
         on = t >= hover_s
         return np.where(on, t - hover_s, 0.0), on.astype(np.float64), np.zeros_like(t)
     s = np.clip((t - hover_s) / ramp_s, 0.0, 1.0)
-    inside = (s > 0) & (s < 1)
-    e = s**3 * (10 - 15 * s + 6 * s * s)
-    de = np.where(inside, 30 * s * s * (1 - s) ** 2 / ramp_s, 0.0)
+    e, de = quintic_smoothstep(s, ramp_s)
     tau = ramp_s * s**4 * (2.5 - 3 * s + s * s) + np.maximum(t - hover_s - ramp_s, 0.0)
     return tau, e, de
 
@@ -75,10 +83,7 @@ def smoothstep_turn(t: np.ndarray, t0: float, seconds: float, angle: float
     ``angle * s(u)``, ``u = (t - t0) / seconds``, ``s = u^3 (10 - 15 u + 6 u^2)``: C2, so the
     rate and the angular acceleration are continuous; the peak rate is ``15/8 angle / seconds``.
     """
-    u = np.clip((t - t0) / seconds, 0.0, 1.0)
-    inside = (u > 0) & (u < 1)
-    rate = np.where(inside, angle * 30 * u * u * (1 - u) ** 2 / seconds, 0.0)
-    return angle * u**3 * (10 - 15 * u + 6 * u * u), rate
+    return quintic_smoothstep(np.clip((t - t0) / seconds, 0.0, 1.0), seconds, angle)
 
 
 @dataclass(frozen=True)
