@@ -212,19 +212,21 @@ def build_graph(window: Window, config: SolveConfig) -> GtsamGraph:
     for p in range(window.n_patches):
         dims[D(p)] = 1
     if config.mode != "visual":
-        _add_imu_factors(window, config, other)
+        add_imu_factors(window, config, other)
         if window.prior is not None:
             other.add(prior_container(window.prior))
         else:
-            _add_first_priors(window, config, other)
+            add_first_priors(window, config, other)
     return GtsamGraph(window, fixed, with_imu, other, states, dims)
 
 
-def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
-                     ) -> None:
-    """IMU factors between consecutive keyframes, and the learned-bias priors."""
+def add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph,
+                     frames: list[int] | None = None) -> None:
+    """IMU factors between consecutive keyframes, and the learned-bias priors (only the factors
+    of the intervals starting at, and the states of, ``frames`` when given)."""
     K = window.n_frames
-    for k in range(K - 1):
+    frames = list(range(K)) if frames is None else [int(k) for k in frames]
+    for k in (k for k in frames if k < K - 1):
         if config.mode == "learned":
             graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(k), make_pim(window, k)))
         else:
@@ -233,16 +235,16 @@ def _add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.Nonlinear
                                               pim))
     if window.zero_velocity is not None:
         still = gtsam.noiseModel.Isotropic.Sigma(3, config.zero_velocity_sigma)
-        for k in np.nonzero(window.zero_velocity)[0]:
-            graph.add(gtsam.PriorFactorVector(V(int(k)), np.zeros(3), still))
+        for k in (int(k) for k in np.nonzero(window.zero_velocity)[0] if k in frames):
+            graph.add(gtsam.PriorFactorVector(V(k), np.zeros(3), still))
     if config.mode == "learned":
-        for k in range(K):
+        for k in frames:
             graph.add(bias_prior_factor(B(k), window.bias_pred_acc[k], window.bias_pred_gyro[k],
                                         window.imu.bias_prior_sigma_acc,
                                         window.imu.bias_prior_sigma_gyro))
 
 
-def _add_first_priors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
+def add_first_priors(window: Window, config: SolveConfig, graph: gtsam.NonlinearFactorGraph
                       ) -> None:
     """Gauge priors on keyframe 0 at its current estimate (no marginalisation prior yet)."""
     info = first_pose_information(config, window.R_wb[0])

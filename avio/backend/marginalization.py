@@ -20,11 +20,19 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from avio.backend.gtsam_window import build_graph, prior_container
+from avio.backend.gtsam_window import (
+    add_first_priors,
+    add_imu_factors,
+    build_graph,
+    insert_states,
+    prior_container,
+)
 from avio.backend.problem import SolveConfig
+from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import ConfigError
 from avio.factors.keys import B, D, V, X
+from avio.factors.reprojection import VisualProblem
 from avio.geometry.se3 import pose_to_gtsam
 
 EIG_FLOOR = 1e-9  # relative eigenvalue floor of the marginal information (gauge directions)
@@ -37,11 +45,106 @@ def _block_of(key: int) -> tuple[int, int, int] | None:
     return {"x": (idx, 0, 6), "v": (idx, 6, 3), "b": (idx, 9, 6)}.get(ch)
 
 
-def marginal_information(window: Window, config: SolveConfig
-                         ) -> tuple[list[int], np.ndarray, np.ndarray, dict[int, int]]:
-    """Schur complement of the oldest keyframe's factors: kept keys, H', g', key dims."""
+def marginal_information(window: Window, config: SolveConfig, reference: bool = False
+                         ) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Schur complement of the oldest keyframe's factors: the surviving frames they touch and
+    the information (H', g') on those frames' 15-dim states (frame-major, zero blocks for
+    states no factor touches).
+
+    Fast path (default): the visual terms of keyframe 0's patches come from the batched kernel
+    with their depths eliminated (``VisualSchur``), GTSAM linearises only the IMU factor and
+    priors of keyframe 0, and the previous marginalisation prior is re-centred in closed form.
+    ``reference`` linearises the full graph of CustomFactors and eliminates with one dense
+    Schur complement; both agree to rounding (``tests/test_backend_marginalization.py``).
+    """
     if not config.uses_imu:
         raise ConfigError("marginalisation is implemented for the IMU modes only")
+    if reference:
+        return _marginal_information_graph(window, config)
+    K = window.n_frames
+    H = np.zeros((K * STATE_DIM, K * STATE_DIM))
+    g = np.zeros(K * STATE_DIM)
+    touched = {0}
+    _add_oldest_visual(window, H, g, touched)
+    # the IMU factor of interval 0, keyframe 0's bias and zero-velocity priors, or the gauge
+    states = gtsam.Values()
+    insert_states(window, states, with_imu=True, depths=False)
+    other = gtsam.NonlinearFactorGraph()
+    add_imu_factors(window, config, other, frames=[0])
+    if window.prior is None:
+        add_first_priors(window, config, other)
+    elif 0 in set(np.asarray(window.prior.frames).tolist()):
+        _add_prior_terms(window, H, g, touched)
+    lin = other.linearize(states)
+    keys = sorted({k for i in range(lin.size()) for k in lin.at(i).keys()})
+    if keys:
+        ordering = gtsam.Ordering()
+        for k in keys:
+            ordering.push_back(k)
+        A, b = lin.jacobian(ordering)
+        cols = np.concatenate([_columns(k) for k in keys])
+        H[np.ix_(cols, cols)] += A.T @ A
+        g[cols] += A.T @ b
+        touched |= {_block_of(k)[0] for k in keys}
+    kept = sorted(touched - {0})
+    keep = np.concatenate([np.arange(f * STATE_DIM, (f + 1) * STATE_DIM) for f in kept])
+    H_s, g_s = schur_complement(H, g, np.arange(STATE_DIM), keep)
+    return kept, H_s, g_s
+
+
+def _columns(key: int) -> np.ndarray:
+    """Columns of a keyframe-state key in the frame-major 15-dim layout of the window."""
+    f, off, dim = _block_of(key)
+    return np.arange(f * STATE_DIM + off, f * STATE_DIM + off + dim)
+
+
+def _add_oldest_visual(window: Window, H: np.ndarray, g: np.ndarray, touched: set[int]) -> None:
+    """Add the reprojection terms of keyframe 0's patches (all their edges) with their inverse
+    depths eliminated to (H, g) on the poses, and the frames they observe to ``touched``."""
+    sel = np.nonzero(window.patch_frame == 0)[0]
+    if sel.size == 0:
+        return
+    e = np.isin(window.edge_patch, sel)
+    if not e.any():
+        return
+    local = np.full(window.n_patches, -1, dtype=window.edge_patch.dtype)
+    local[sel] = np.arange(sel.size)
+    problem = VisualProblem(window.patch_uv[sel], window.patch_frame[sel],
+                            local[window.edge_patch[e]], window.edge_dst[e],
+                            window.target_uv[e], window.weight[e], window.intrinsics,
+                            window.T_bc, window.image_size)
+    K = window.n_frames
+    red = VisualSchur(problem, K).reduce(np.asarray(window.R_wb, dtype=np.float64),
+                                         np.asarray(window.t_wb, dtype=np.float64),
+                                         np.asarray(window.inv_depth, dtype=np.float64)[sel], 0.0)
+    cols = (np.arange(K)[:, None] * STATE_DIM + np.arange(6)).reshape(-1)
+    H[np.ix_(cols, cols)] += red.S
+    g[cols] += red.y
+    touched |= set(np.asarray(window.edge_dst[e]).tolist())
+
+
+def _add_prior_terms(window: Window, H: np.ndarray, g: np.ndarray, touched: set[int]) -> None:
+    """Add the previous marginalisation prior linearised at the window's states, as GTSAM's
+    LinearContainerFactor does: the same A, with b - A delta (delta: local coordinates of the
+    states from the prior's linearisation point)."""
+    p = window.prior
+    delta = []
+    for m, f in enumerate(np.asarray(p.frames).tolist()):
+        lin = pose_to_gtsam(p.R_lin[m], p.t_lin[m])
+        cur = pose_to_gtsam(window.R_wb[f], window.t_wb[f])
+        delta += [lin.localCoordinates(cur), window.v_w[f] - p.v_lin[m],
+                  window.bias_acc[f] - p.ba_lin[m], window.bias_gyro[f] - p.bg_lin[m]]
+    r = p.b - p.A @ np.concatenate(delta)
+    frames = np.asarray(p.frames, dtype=np.int64)
+    cols = (frames[:, None] * STATE_DIM + np.arange(STATE_DIM)).reshape(-1)
+    H[np.ix_(cols, cols)] += p.A.T @ p.A
+    g[cols] += p.A.T @ r
+    touched |= set(frames.tolist())
+
+
+def _marginal_information_graph(window: Window, config: SolveConfig
+                                ) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """``marginal_information`` by the full factor graph (the reference)."""
     built = build_graph(window, config)
     values = built.values
     built.cache.update(values)
@@ -65,7 +168,17 @@ def marginal_information(window: Window, config: SolveConfig
     g = A.T @ b
     n_m = sum(built.dims[k] for k in m_keys)
     H_s, g_s = schur_complement(H, g, np.arange(n_m), np.arange(n_m, H.shape[0]))
-    return s_keys, H_s, g_s, built.dims
+    # from the key layout of s_keys to the frame-major layout of the frames they belong to
+    frames = sorted({_block_of(k)[0] for k in s_keys})
+    col_of = {f: m * STATE_DIM for m, f in enumerate(frames)}
+    idx = np.array([c for k in s_keys for c in range(col_of[_block_of(k)[0]] + _block_of(k)[1],
+                                                       col_of[_block_of(k)[0]] + _block_of(k)[1]
+                                                       + _block_of(k)[2])])
+    n = len(frames) * STATE_DIM
+    H_f, g_f = np.zeros((n, n)), np.zeros(n)
+    H_f[np.ix_(idx, idx)] = H_s
+    g_f[idx] = g_s
+    return frames, H_f, g_f
 
 
 def schur_complement(H: np.ndarray, g: np.ndarray, drop: np.ndarray, keep: np.ndarray
@@ -78,27 +191,14 @@ def schur_complement(H: np.ndarray, g: np.ndarray, drop: np.ndarray, keep: np.nd
     return 0.5 * (H_s + H_s.T), g[keep] - Hkd @ Hdd_inv @ g[drop]
 
 
-def marginalize_oldest(window: Window, config: SolveConfig) -> Window:
+def marginalize_oldest(window: Window, config: SolveConfig, reference: bool = False) -> Window:
     """The window without keyframe 0, carrying the marginalisation prior on the rest."""
     if window.n_frames < 2:
         raise ConfigError("cannot marginalise the only keyframe of a window")
-    s_keys, H_s, g_s, dims = marginal_information(window, config)
-    frames = sorted({_block_of(k)[0] for k in s_keys})
-    M = len(frames)
-    col_of = {f: m * STATE_DIM for m, f in enumerate(frames)}
-    n = M * STATE_DIM
-    H = np.zeros((n, n))
-    g = np.zeros(n)
-    idx = []
-    for k in s_keys:
-        f, off, dim = _block_of(k)
-        idx.extend(range(col_of[f] + off, col_of[f] + off + dim))
-    idx = np.array(idx)
-    H[np.ix_(idx, idx)] = H_s
-    g[idx] = g_s
+    frames, H, g = marginal_information(window, config, reference=reference)
     A, b_vec = jacobian_form(H, g)
     # Linearisation point: the current estimate of the surviving frames (re-indexed by -1).
-    fr = np.array(frames)
+    fr = np.array(frames, dtype=np.int64)
     prior = MarginalPrior(
         frames=fr - 1, A=A, b=b_vec, R_lin=window.R_wb[fr].copy(), t_lin=window.t_wb[fr].copy(),
         v_lin=window.v_w[fr].copy(), ba_lin=window.bias_acc[fr].copy(),
