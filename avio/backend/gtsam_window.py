@@ -155,42 +155,27 @@ def insert_states(window: Window, values: gtsam.Values, with_imu: bool,
 def prior_container(prior: MarginalPrior) -> gtsam.LinearContainerFactor:
     """The marginalisation prior as a LinearContainerFactor at its linearisation point.
 
-    The dense quadratic 0.5 |A delta - b|^2 over all the prior's keys is assembled as one
-    HessianFactor (the wrapper only constructs factors of up to 3 keys, so unary and pairwise
-    blocks are summed by ``HessianFactor(GaussianFactorGraph)``).
+    The residual A delta - b over all the prior's keys is one JacobianFactor. The wrapper's
+    JacobianFactor constructors take up to 3 keys, but a GaussianConditional takes any list of
+    (key, block) terms and is a JacobianFactor (all keys frontal, unit noise): converting it
+    gives the dense factor in ~1 ms, where summing 400+ unary and pairwise HessianFactors took
+    ~5 ms. The Jacobian form also keeps GTSAM's re-centring exact (b - A delta; a HessianFactor
+    re-centred far from its point loses its constant term to cancellation).
     """
-    blocks: list[tuple[int, int, int]] = []  # (key, column, dim)
+    terms: list[tuple[int, np.ndarray]] = []
     lin = gtsam.Values()
     for m, k in enumerate(prior.frames):
         k = int(k)
         c = m * STATE_DIM
-        blocks += [(X(k), c, 6), (V(k), c + 6, 3), (B(k), c + 9, 6)]
+        terms += [(X(k), prior.A[:, c:c + 6]), (V(k), prior.A[:, c + 6:c + 9]),
+                  (B(k), prior.A[:, c + 9:c + 15])]
         lin.insert(X(k), pose_to_gtsam(prior.R_lin[m], prior.t_lin[m]))
         lin.insert(V(k), prior.v_lin[m].astype(np.float64))
         lin.insert(B(k), gtsam.imuBias.ConstantBias(prior.ba_lin[m], prior.bg_lin[m]))
-    H = prior.A.T @ prior.A
-    g = prior.A.T @ prior.b
-    if len(blocks) == 3:  # one frame: Jacobian form, re-centred as b - A delta (see below)
-        (k0, _, _), (k1, _, _), (k2, _, _) = blocks
-        A = prior.A
-        jac = gtsam.JacobianFactor(k0, A[:, 0:6], k1, A[:, 6:9], k2, A[:, 9:15], prior.b,
-                                   gtsam.noiseModel.Unit.Create(A.shape[0]))
-        return gtsam.LinearContainerFactor(jac, lin)
-    # A HessianFactor re-centred away from its linearisation point computes its constant as
-    # f - 2 g.delta + delta.H.delta, which cancels to below 0 in rounding when H is large
-    # (IMU-tight priors): GTSAM then finds the augmented system indeterminate. The Jacobian
-    # form above has no such cancellation; the wrapper builds it for up to 3 keys only.
-    f = float(prior.b @ prior.b)
-    parts = gtsam.GaussianFactorGraph()
-    for n, (ki, ci, di) in enumerate(blocks):
-        si = slice(ci, ci + di)
-        parts.push_back(gtsam.HessianFactor(ki, H[si, si], g[si], f if n == 0 else 0.0))
-        for kj, cj, dj in blocks[n + 1:]:
-            sj = slice(cj, cj + dj)
-            parts.push_back(gtsam.HessianFactor(ki, kj, np.zeros((di, di)), H[si, sj],
-                                                np.zeros(di), np.zeros((dj, dj)), np.zeros(dj),
-                                                0.0))
-    return gtsam.LinearContainerFactor(gtsam.HessianFactor(parts), lin)
+    rows = prior.A.shape[0]
+    dense = gtsam.GaussianConditional(terms, len(terms), np.asarray(prior.b, dtype=np.float64),
+                                      gtsam.noiseModel.Unit.Create(rows))
+    return gtsam.LinearContainerFactor(gtsam.JacobianFactor(dense), lin)
 
 
 def build_graph(window: Window, config: SolveConfig) -> GtsamGraph:
