@@ -85,11 +85,15 @@ def test_reduced_visual_system_is_the_schur_complement_of_gtsams_linearisation()
     assert np.abs(H[n:, n:] - np.diag(np.diag(H[n:, n:]))).max() == 0  # depths decouple
     S_ref = H[:n, :n] - H[:n, n:] @ np.diag(1 / Hdd) @ H[n:, :n]
     y_ref = g[:n] - H[:n, n:] @ (g[n:] / Hdd)
-    red = VisualSchur(visual_problem(w), w.n_frames, frozenset({0})).reduce(
-        w.R_wb, w.t_wb, w.inv_depth, damping)
+    schur = VisualSchur(visual_problem(w), w.n_frames, frozenset({0}))
+    red = schur.reduce(w.R_wb, w.t_wb, w.inv_depth, damping)  # the C++ accumulation
     scale = np.abs(S_ref).max()
     assert np.abs(red.S - S_ref).max() < 1e-10 * scale
     assert np.abs(red.y - y_ref).max() < 1e-10 * np.abs(y_ref).max()
+    num = schur.reduce(w.R_wb, w.t_wb, w.inv_depth, damping, reference=True)  # numpy assembly
+    for a, b in ((red.S, num.S), (red.y, num.y), (red.H_xd, num.H_xd), (red.H_dd, num.H_dd),
+                 (red.g_d, num.g_d)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.abs(b).max(), 1.0))
     # The back-substituted depth step solves the depth rows of the damped full system.
     dx = np.linalg.solve(S_ref + damping * np.eye(n), y_ref)
     dd = red.depth_step(dx)

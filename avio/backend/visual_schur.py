@@ -1,10 +1,11 @@
-"""The visual terms of a window with the inverse depths eliminated, in numpy (GTSAM's fast path).
+"""The visual terms of a window with the inverse depths eliminated (GTSAM's fast path).
 
-``VisualSchur`` assembles the whitened reprojection normal equations of all edges in a few numpy
-calls, from the same batched C++ kernel as the per-patch CustomFactors
-(``avio.factors.reprojection.reprojection_terms``: the same Jacobians, weights and masks), and
-eliminates the inverse depths by a Schur complement, so that GTSAM's linear solver sees only the
-poses (``avio.backend.gtsam_window``'s default path, which never calls the CustomFactors).
+``VisualSchur`` gets the whitened reprojection normal equations of all edges from one C++ call
+(``avio._cpp.visual_normal_equations``: the same edge kernel, Jacobians, weights and masks as
+the per-patch CustomFactors, accumulated edge by edge; a numpy assembly from the per-edge
+Jacobians is kept as the reference) and eliminates the inverse depths by a Schur complement, so
+that GTSAM's linear solver sees only the poses (``avio.backend.gtsam_window``'s default path,
+which never calls the CustomFactors).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from avio import _cpp
 from avio.factors.reprojection import VisualProblem, reprojection_terms
 
 
@@ -72,9 +74,38 @@ class VisualSchur:
         self.gx_idx = np.concatenate([(src[:, None] * 6 + c6), (dst[:, None] * 6 + c6)], 1)
         self.hxd_idx = (self.gx_idx * P + ep[:, None])
 
-    def reduce(self, R: np.ndarray, t: np.ndarray, d: np.ndarray, damping: float
-               ) -> ReducedVisualSystem:
-        """Evaluate all edges at (R, t, d) and return the depth-reduced system (damped depths)."""
+    def reduce(self, R: np.ndarray, t: np.ndarray, d: np.ndarray, damping: float,
+               reference: bool = False) -> ReducedVisualSystem:
+        """Evaluate all edges at (R, t, d) and return the depth-reduced system (damped depths).
+
+        The normal equations come from one C++ call that accumulates them edge by edge
+        (``avio._cpp.visual_normal_equations``); ``reference`` assembles them in numpy from the
+        per-edge Jacobians instead (the same sums in another order: equal to rounding)."""
+        if reference:
+            H_xx, g_x, H_xd, H_dd, g_d = self._normal_equations_numpy(R, t, d)
+        else:
+            pr = self.problem
+            H_xx, g_x, H_dx, H_dd, g_d, _ = _cpp.visual_normal_equations(
+                R, t, d, pr.patch_uv, pr.patch_frame, pr.edge_patch, pr.edge_dst,
+                pr.target_uv, pr.weight, pr.intrinsics, pr.T_bc, pr.image_size, pr.min_depth,
+                pr.margin)
+            H_xd = H_dx.T
+        H_dd = H_dd + damping
+        c = self.cols
+        H_xd = H_xd[c]
+        ok = H_dd > 0
+        inv = np.where(ok, 1.0 / np.where(ok, H_dd, 1.0), 0.0)
+        # S = H_xx - H_xd H_dd^-1 H_xd^T as one product of an array with its own transpose:
+        # numpy runs it as a symmetric rank-k update (exactly symmetric), and OpenBLAS's
+        # threaded GEMM, 50-100x slower next to GTSAM's TBB threads on 2 cores, is avoided.
+        Hs = H_xd * np.sqrt(inv)
+        S = H_xx[np.ix_(c, c)] - Hs @ Hs.T
+        y = g_x[c] - H_xd @ (inv * g_d)
+        return ReducedVisualSystem(S, y, H_xd, H_dd, g_d)
+
+    def _normal_equations_numpy(self, R: np.ndarray, t: np.ndarray, d: np.ndarray
+                                ) -> tuple[np.ndarray, ...]:
+        """H_xx, g_x, H_xd, H_dd (undamped), g_d assembled in numpy (the reference)."""
         F, P = self.n_frames, self.n_patches
         res, Js, Jd, Jz, valid = reprojection_terms(self.problem, R, t, d)
         sw = np.sqrt(self.problem.weight * valid[:, None])  # (E, 2)
@@ -94,16 +125,6 @@ class VisualSchur:
         g_x = np.bincount(self.gx_idx.ravel(), gl.ravel(), 6 * F)
         hd = np.einsum("erc,er->ec", J, Jz)
         H_xd = np.bincount(self.hxd_idx.ravel(), hd.ravel(), 6 * F * P).reshape(6 * F, P)
-        H_dd = np.bincount(self.ep, (Jz * Jz).sum(1), P) + damping
+        H_dd = np.bincount(self.ep, (Jz * Jz).sum(1), P)
         g_d = np.bincount(self.ep, (Jz * b).sum(1), P)
-        c = self.cols
-        H_xd = H_xd[c]
-        ok = H_dd > 0
-        inv = np.where(ok, 1.0 / np.where(ok, H_dd, 1.0), 0.0)
-        # S = H_xx - H_xd H_dd^-1 H_xd^T as one product of an array with its own transpose:
-        # numpy runs it as a symmetric rank-k update (exactly symmetric), and OpenBLAS's
-        # threaded GEMM, 50-100x slower next to GTSAM's TBB threads on 2 cores, is avoided.
-        Hs = H_xd * np.sqrt(inv)
-        S = H_xx[np.ix_(c, c)] - Hs @ Hs.T
-        y = g_x[c] - H_xd @ (inv * g_d)
-        return ReducedVisualSystem(S, y, H_xd, H_dd, g_d)
+        return H_xx, g_x, H_xd, H_dd, g_d
