@@ -23,6 +23,47 @@ from avio.frontend.edges import EdgeSet, PatchSet
 MIN_CONF = 1e-3
 
 
+def _pixel_keys(uv: np.ndarray) -> np.ndarray:
+    """One int64 per patch pixel: (u, v) rounded to 1/16 px (half to even, as ``round``)."""
+    q = np.rint(uv.astype(np.float64) * 16).astype(np.int64)
+    return (q[:, 0] << 24) + (q[:, 1] + (1 << 23))
+
+
+class _PairCache:
+    """The matches of one (source, target) frame pair, rows sorted by patch-pixel key."""
+
+    def __init__(self) -> None:
+        self.key = np.zeros(0, dtype=np.int64)
+        self.target = np.zeros((0, 2))
+        self.conf = np.zeros((0, 2))
+        self.ok = np.zeros(0, dtype=bool)
+
+    def find(self, keys: np.ndarray) -> np.ndarray:
+        """Row of each key, -1 where absent."""
+        if self.key.size == 0:
+            return np.full(keys.shape, -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self.key, keys), self.key.size - 1)
+        return np.where(self.key[pos] == keys, pos, -1)
+
+    def store(self, keys: np.ndarray, target: np.ndarray, conf: np.ndarray, ok: np.ndarray
+              ) -> None:
+        """Insert or overwrite rows (a key given twice keeps its last value)."""
+        last = keys.size - 1 - np.unique(keys[::-1], return_index=True)[1]
+        keys, target, conf, ok = keys[last], target[last], conf[last], ok[last]
+        row = self.find(keys)
+        old = row >= 0
+        self.target[row[old]], self.conf[row[old]], self.ok[row[old]] = (
+            target[old], conf[old], ok[old])
+        new = ~old
+        if new.any():
+            key = np.concatenate([self.key, keys[new]])
+            order = np.argsort(key, kind="stable")
+            self.key = key[order]
+            self.target = np.concatenate([self.target, target[new]])[order]
+            self.conf = np.concatenate([self.conf, conf[new]])[order]
+            self.ok = np.concatenate([self.ok, ok[new]])[order]
+
+
 class KltFrontend:
     """Pyramidal LK over stored full-resolution frames; fills :class:`EdgeSet`."""
 
@@ -38,8 +79,8 @@ class KltFrontend:
         self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         self.frames: dict[int, np.ndarray] = {}
         self.reuse_px = reuse_px
-        # (src, dst) -> {patch pixel key: (target (2,), confidence (2,), ok)}
-        self.cache: dict[tuple[int, int], dict[tuple[int, int], tuple]] = {}
+        # (src, dst) -> the matches of that frame pair, by patch pixel (1/16 px)
+        self.cache: dict[tuple[int, int], _PairCache] = {}
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         if image.ndim != 2 or image.dtype != np.uint8:
@@ -85,36 +126,38 @@ class KltFrontend:
         e = edge_patch.shape[0]
         target = init_uv.detach().double().clone()
         conf = torch.full((e, 2), MIN_CONF, dtype=torch.float64)
-        src = patches.frame[edge_patch]
-        pair = torch.stack([src, edge_dst], -1)
-        for s, d in torch.unique(pair, dim=0).tolist():
+        src = patches.frame[edge_patch].numpy()
+        dst = edge_dst.numpy()
+        # edges grouped by (source, target) pair, pairs in increasing order, edges in order
+        pair = src.astype(np.int64) * (int(dst.max(initial=0)) + 1) + dst
+        order = np.argsort(pair, kind="stable")
+        _, starts = np.unique(pair[order], return_index=True)
+        for a, b in zip(starts, [*starts[1:], e], strict=True):
+            sel = torch.from_numpy(order[a:b])
+            s, d = int(src[order[a]]), int(dst[order[a]])
             if s not in self.frames or d not in self.frames:
                 raise KeyError(f"frame {s if s not in self.frames else d} was never added")
-            sel = ((src == s) & (edge_dst == d)).nonzero(as_tuple=True)[0]
             p0 = patches.uv[edge_patch[sel]].detach().numpy().astype(np.float32).reshape(-1, 2)
             p1 = init_uv[sel].detach().numpy().astype(np.float32).reshape(-1, 2)
-            cache = self.cache.setdefault((s, d), {})
-            keys = [(int(round(u * 16)), int(round(v * 16))) for u, v in p0.tolist()]
+            cache = self.cache.setdefault((s, d), _PairCache())
+            keys = _pixel_keys(p0)
+            row = cache.find(keys)
+            hit = row >= 0
+            hit[hit] = np.linalg.norm(cache.target[row[hit]] - p1[hit], axis=1) < self.reuse_px
             out_t = np.zeros((len(keys), 2))
             out_c = np.zeros((len(keys), 2))
             out_ok = np.zeros(len(keys), dtype=bool)
-            fresh = []
-            for i, key in enumerate(keys):
-                hit = cache.get(key)
-                if hit is not None and np.linalg.norm(hit[0] - p1[i]) < self.reuse_px:
-                    out_t[i], out_c[i], out_ok[i] = hit
-                else:
-                    fresh.append(i)
-            if fresh:
-                fi = np.asarray(fresh)
+            out_t[hit], out_c[hit], out_ok[hit] = (cache.target[row[hit]], cache.conf[row[hit]],
+                                                   cache.ok[row[hit]])
+            fi = np.nonzero(~hit)[0]
+            if fi.size:
                 p1f, fb, ok = self._track(self.frames[s], self.frames[d],
                                           p0[fi].reshape(-1, 1, 2), p1[fi].reshape(-1, 1, 2))
                 out_t[fi] = p1f.reshape(-1, 2)
                 out_c[fi] = np.clip(np.exp(-fb.reshape(-1, 2) / self.fb_sigma), MIN_CONF,
                                     1 - MIN_CONF)
                 out_ok[fi] = ok
-                for i in fresh:
-                    cache[keys[i]] = (out_t[i].copy(), out_c[i].copy(), bool(out_ok[i]))
+                cache.store(keys[fi], out_t[fi], out_c[fi], out_ok[fi])
             idx = sel[torch.from_numpy(out_ok)]
             target[idx] = torch.from_numpy(out_t[out_ok])
             conf[idx] = torch.from_numpy(out_c[out_ok])
