@@ -3,10 +3,13 @@
 The factors touching the oldest keyframe's states (X0, V0, B0) and the inverse depths anchored
 in it -- their patches' reprojection factors, the first IMU factor, its bias prior, the
 previous marginalisation prior or the first-keyframe priors -- are linearised at the current
-estimate with GTSAM, and the eliminated variables are removed by a Schur complement of that
-linear system (our own, dense: about 250 columns). The result is stored as a ``MarginalPrior``
-(Jacobian form A, b on the surviving keyframes' 15-dim states) which GTSAM reads as a
-``LinearContainerFactor`` and the torch replica as a linear residual, gauge included.
+estimate and the eliminated variables are removed by a Schur complement of that linear system.
+The visual part comes from the batched kernel with the depths eliminated (``VisualSchur``), GTSAM
+linearises the IMU factor and priors, and the previous prior is re-centred as GTSAM's
+LinearContainerFactor would; the full-graph version (every CustomFactor linearised by GTSAM, one
+dense Schur complement over ~250 columns) is kept as the reference. The result is stored as a
+``MarginalPrior`` (Jacobian form A, b on the surviving keyframes' 15-dim states) which GTSAM reads
+as a ``LinearContainerFactor`` and the torch replica as a linear residual, gauge included.
 
 Edges of patches anchored in later keyframes that observe the oldest keyframe are dropped, as
 DPVO drops them: keeping them would couple the surviving inverse depths in the prior and break
