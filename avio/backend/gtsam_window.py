@@ -298,11 +298,14 @@ def gauss_newton(built: GtsamGraph, iters: int, damping: float, schur: bool = Tr
             delta = _optimize(lin)
             values = values.retract(delta)
         return values
-    return _schur_gauss_newton(built, iters, damping)
+    return with_depths(*_schur_gauss_newton(built, iters, damping))
 
 
-def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.Values:
-    """The fast path of ``gauss_newton``: depths eliminated first, GTSAM on the rest."""
+def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float
+                        ) -> tuple[gtsam.Values, np.ndarray]:
+    """The fast path of ``gauss_newton``: depths eliminated first, GTSAM on the rest. Returns
+    the keyframe states and the inverse depths (kept in numpy: inserting ~500 depths into a
+    Values and reading them back cost ~2 ms a frame)."""
     w = built.window
     schur = built.schur
     free = schur.free
@@ -324,7 +327,7 @@ def _schur_gauss_newton(built: GtsamGraph, iters: int, damping: float) -> gtsam.
         dx = np.concatenate([delta.at(X(k)) for k in free]) if free else np.zeros(0)
         d = d + red.depth_step(dx)
         states = states.retract(delta)
-    return with_depths(states, d)
+    return states, d
 
 
 def _push_hessian(lin: gtsam.GaussianFactorGraph, keys: list[int], S: np.ndarray,
@@ -350,8 +353,10 @@ def _push_hessian(lin: gtsam.GaussianFactorGraph, keys: list[int], S: np.ndarray
         lin.push_back(gtsam.HessianFactor(parts))
 
 
-def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> Window:
-    """A copy of ``window`` with the states read back from ``values``."""
+def window_from_values(window: Window, values: gtsam.Values, with_imu: bool,
+                       inv_depth: np.ndarray | None = None) -> Window:
+    """A copy of ``window`` with the states read back from ``values`` (the inverse depths from
+    ``inv_depth`` when given, else from the D keys of ``values``)."""
     K, P = window.n_frames, window.n_patches
     R = np.empty((K, 3, 3))
     t = np.empty((K, 3))
@@ -366,7 +371,8 @@ def window_from_values(window: Window, values: gtsam.Values, with_imu: bool) -> 
             v[k] = values.atVector(V(k))
             b = values.atConstantBias(B(k))
             ba[k], bg[k] = b.accelerometer(), b.gyroscope()
-    d = np.array([values.atVector(D(p))[0] for p in range(P)])
+    d = (np.array([values.atVector(D(p))[0] for p in range(P)]) if inv_depth is None
+         else np.asarray(inv_depth, dtype=np.float64))
     return window.with_states(R, t, v, ba, bg, d)
 
 
@@ -395,12 +401,20 @@ def graph_cost(built: GtsamGraph, values: gtsam.Values, reference: bool = False)
 
 @dataclass
 class GtsamStepResult:
-    """Solution window, final cost and the time of build + linearise + solve (ms)."""
+    """Solution window, final cost and the time of build + linearise + solve (ms); ``values``
+    (every variable, inverse depths included) is assembled on first use."""
 
     window: Window
     cost: float
     ms: float
-    values: gtsam.Values
+    states: gtsam.Values  # the solved keyframe states (and the depths on the reference path)
+    _values: gtsam.Values | None = None
+
+    @property
+    def values(self) -> gtsam.Values:
+        if self._values is None:
+            self._values = with_depths(self.states, self.window.inv_depth)
+        return self._values
 
 
 def solve_window(window: Window, config: SolveConfig, with_cost: bool = True,
@@ -411,11 +425,19 @@ def solve_window(window: Window, config: SolveConfig, with_cost: bool = True,
     """
     t0 = time.perf_counter()
     built = build_graph(window, config)
-    values = gauss_newton(built, config.iters, config.damping, schur)
-    ms = (time.perf_counter() - t0) * 1e3
-    out = window_from_values(window, values, config.uses_imu)
-    cost = graph_cost(built, values) if with_cost else float("nan")
-    return GtsamStepResult(out, cost, ms, values)
+    if schur:
+        states, d = _schur_gauss_newton(built, config.iters, config.damping)
+        ms = (time.perf_counter() - t0) * 1e3
+        res = GtsamStepResult(window_from_values(window, states, config.uses_imu, d),
+                              float("nan"), ms, states)
+    else:
+        values = gauss_newton(built, config.iters, config.damping, schur=False)
+        ms = (time.perf_counter() - t0) * 1e3
+        res = GtsamStepResult(window_from_values(window, values, config.uses_imu),
+                              float("nan"), ms, values, values)
+    if with_cost:
+        res.cost = graph_cost(built, res.values)
+    return res
 
 
 def _optimize(lin: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
