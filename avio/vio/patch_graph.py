@@ -86,8 +86,18 @@ class PatchGraph:
 
     def patch_local_frame(self) -> torch.Tensor:
         """Window-local source index of every patch."""
-        lut = {fid: k for k, fid in enumerate(self.frame_ids)}
-        return torch.tensor([lut[int(f)] for f in self.patch_frame.tolist()], dtype=torch.long)
+        if not self.frame_ids:
+            if self.patch_frame.numel():
+                raise ArgumentError("a patch belongs to a frame that is not in the window")
+            return torch.zeros(0, dtype=torch.long)
+        ids = torch.tensor(self.frame_ids, dtype=torch.long)
+        top = max(int(ids.max()), int(self.patch_frame.max()) if self.patch_frame.numel() else 0)
+        lut = torch.full((top + 1,), -1, dtype=torch.long)
+        lut[ids] = torch.arange(ids.numel())
+        local = lut[self.patch_frame]
+        if bool((local < 0).any()):
+            raise ArgumentError("a patch belongs to a frame that is not in the window")
+        return local
 
     def patches_of(self, frame_ids: list[int]) -> torch.Tensor:
         """Indices of the patches whose source is one of ``frame_ids``."""
