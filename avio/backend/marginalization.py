@@ -4,9 +4,9 @@ The factors touching the oldest keyframe's states (X0, V0, B0) and the inverse d
 in it -- their patches' reprojection factors, the first IMU factor, its bias prior, the
 previous marginalisation prior or the first-keyframe priors -- are linearised at the current
 estimate and the eliminated variables are removed by a Schur complement of that linear system.
-The visual part comes from the batched kernel with the depths eliminated (``VisualSchur``), GTSAM
-linearises the IMU factor and priors, and the previous prior is re-centred as GTSAM's
-LinearContainerFactor would; the full-graph version (every CustomFactor linearised by GTSAM, one
+The visual part comes from the batched kernel with the depths eliminated (``VisualSchur``), and
+GTSAM linearises the IMU factor and the priors (the previous prior as its LinearContainerFactor);
+the full-graph version (every CustomFactor linearised by GTSAM, one
 dense Schur complement over ~250 columns) is kept as the reference. The result is stored as a
 ``MarginalPrior`` (Jacobian form A, b on the surviving keyframes' 15-dim states) which GTSAM reads
 as a ``LinearContainerFactor`` and the torch replica as a linear residual, gauge included.
@@ -55,8 +55,8 @@ def marginal_information(window: Window, config: SolveConfig, reference: bool = 
     states no factor touches).
 
     Fast path (default): the visual terms of keyframe 0's patches come from the batched kernel
-    with their depths eliminated (``VisualSchur``), GTSAM linearises only the IMU factor and
-    priors of keyframe 0, and the previous marginalisation prior is re-centred in closed form.
+    with their depths eliminated (``VisualSchur``), and GTSAM linearises only the IMU factor and
+    priors of keyframe 0 (the previous marginalisation prior included).
     ``reference`` linearises the full graph of CustomFactors and eliminates with one dense
     Schur complement; both agree to rounding (``tests/test_backend_marginalization.py``).
     """
@@ -69,15 +69,16 @@ def marginal_information(window: Window, config: SolveConfig, reference: bool = 
     g = np.zeros(K * STATE_DIM)
     touched = {0}
     _add_oldest_visual(window, H, g, touched)
-    # the IMU factor of interval 0, keyframe 0's bias and zero-velocity priors, or the gauge
+    # the IMU factor of interval 0, keyframe 0's bias and zero-velocity priors, and the previous
+    # prior (when it holds keyframe 0) or the gauge priors, linearised by GTSAM
     states = gtsam.Values()
     insert_states(window, states, with_imu=True, depths=False)
     other = gtsam.NonlinearFactorGraph()
     add_imu_factors(window, config, other, frames=[0])
     if window.prior is None:
         add_first_priors(window, config, other)
-    elif 0 in set(np.asarray(window.prior.frames).tolist()):
-        _add_prior_terms(window, H, g, touched)
+    elif np.any(np.asarray(window.prior.frames) == 0):
+        other.add(prior_container(window.prior))
     lin = other.linearize(states)
     keys = sorted({k for i in range(lin.size()) for k in lin.at(i).keys()})
     if keys:
@@ -126,25 +127,6 @@ def _add_oldest_visual(window: Window, H: np.ndarray, g: np.ndarray, touched: se
     touched |= set(np.asarray(window.edge_dst[e]).tolist())
 
 
-def _add_prior_terms(window: Window, H: np.ndarray, g: np.ndarray, touched: set[int]) -> None:
-    """Add the previous marginalisation prior linearised at the window's states, as GTSAM's
-    LinearContainerFactor does: the same A, with b - A delta (delta: local coordinates of the
-    states from the prior's linearisation point)."""
-    p = window.prior
-    delta = []
-    for m, f in enumerate(np.asarray(p.frames).tolist()):
-        lin = pose_to_gtsam(p.R_lin[m], p.t_lin[m])
-        cur = pose_to_gtsam(window.R_wb[f], window.t_wb[f])
-        delta += [lin.localCoordinates(cur), window.v_w[f] - p.v_lin[m],
-                  window.bias_acc[f] - p.ba_lin[m], window.bias_gyro[f] - p.bg_lin[m]]
-    r = p.b - p.A @ np.concatenate(delta)
-    frames = np.asarray(p.frames, dtype=np.int64)
-    cols = (frames[:, None] * STATE_DIM + np.arange(STATE_DIM)).reshape(-1)
-    H[np.ix_(cols, cols)] += p.A.T @ p.A
-    g[cols] += p.A.T @ r
-    touched |= set(frames.tolist())
-
-
 def _marginal_information_graph(window: Window, config: SolveConfig
                                 ) -> tuple[list[int], np.ndarray, np.ndarray]:
     """``marginal_information`` by the full factor graph (the reference)."""
@@ -174,9 +156,8 @@ def _marginal_information_graph(window: Window, config: SolveConfig
     # from the key layout of s_keys to the frame-major layout of the frames they belong to
     frames = sorted({_block_of(k)[0] for k in s_keys})
     col_of = {f: m * STATE_DIM for m, f in enumerate(frames)}
-    idx = np.array([c for k in s_keys for c in range(col_of[_block_of(k)[0]] + _block_of(k)[1],
-                                                       col_of[_block_of(k)[0]] + _block_of(k)[1]
-                                                       + _block_of(k)[2])])
+    idx = np.concatenate([col_of[f] + off + np.arange(dim)
+                          for f, off, dim in map(_block_of, s_keys)])
     n = len(frames) * STATE_DIM
     H_f, g_f = np.zeros((n, n)), np.zeros(n)
     H_f[np.ix_(idx, idx)] = H_s
