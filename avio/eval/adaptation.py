@@ -26,7 +26,7 @@ from avio.data.sequence import Sequence, open_sequence
 from avio.errors import ConfigError, DataError
 from avio.eval.odometry import evaluate_run, save_trajectory
 from avio.eval.trajectory import Trajectory, read_tum
-from avio.frontend.learned import DEFAULT_EDGE_REUSE_PX, LearnedFrontend
+from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
 from avio.io_utils import atomic_write_text
 from avio.learning.bias_net import BiasNet
 from avio.learning.checkpoint import (
@@ -120,9 +120,7 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
                progress: bool = False) -> tuple[dict, dict | None]:
     """One pass over ``seq`` with the current networks (learning when ``learner`` has started
     modules); returns the run and its metrics (None without ground truth)."""
-    # the edge reuse of ``make_frontend``'s mode default: on in VIO, off in visual-only mode
-    frontend = LearnedFrontend(net=pred.net,
-                               edge_reuse_px=DEFAULT_EDGE_REUSE_PX if cfg.mode == "vio" else 0.0)
+    frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode))
     tracking = dataclasses.replace(cfg.vio.tracking, seed=cfg.seed if seed is None else seed)
     if cfg.mode == "vo":
         vo = dataclasses.replace(tracking, max_keyframe_gap=VoConfig.max_keyframe_gap)

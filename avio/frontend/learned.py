@@ -35,6 +35,13 @@ ENCODER_RUNTIMES = ("onnx", "torch")
 DEFAULT_EDGE_REUSE_PX = 2.0
 
 
+def default_edge_reuse_px(mode: str) -> float:
+    """The edge reuse of a tracking mode: on for VIO, off for visual-only odometry, which has
+    no IMU to absorb the reused edges' staleness (MH_01 Sim(3), seeds 0 and 1: 0.056 / 0.054 m
+    with 2 px against 0.017 / 0.018 m with none; VIO: 0.012 m either way)."""
+    return DEFAULT_EDGE_REUSE_PX if mode == "vio" else 0.0
+
+
 class FeatureStore:
     """Encoded frames in preallocated slots: a window's features are read in place, with no
     per-call copy (stacking ten frames' pyramids cost ~15 ms a call)."""

@@ -34,16 +34,11 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
     default of ``mode``), ``klt``, or ``oracle`` (exact matches from the ground truth of
     ``seq``, synthetic data only).
 
-    The reuse is on by default for VIO only: visual-only odometry has no IMU to absorb the
-    reused edges' staleness (MH_01 Sim(3), seeds 0 and 1: 0.056 / 0.054 m with 2 px against
-    0.017 / 0.018 m with none; VIO: 0.012 m either way)."""
+    The reuse is on by default for VIO only (``default_edge_reuse_px``)."""
     if name == "learned":
-        from avio.frontend.learned import DEFAULT_EDGE_REUSE_PX, LearnedFrontend
+        from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
 
-        if edge_reuse_px is None:
-            reuse = DEFAULT_EDGE_REUSE_PX if mode == "vio" else 0.0
-        else:
-            reuse = edge_reuse_px
+        reuse = default_edge_reuse_px(mode) if edge_reuse_px is None else edge_reuse_px
         return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
                                encoder_runtime=encoder_runtime, edge_reuse_px=reuse)
     if (weights is not None or iterations != 1 or input_size is not None
