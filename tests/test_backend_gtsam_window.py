@@ -20,22 +20,29 @@ SMALL = WindowPreset(5, 8, 4)
 TOL = 1e-6
 
 
+def _cfg(mode: str, **kw) -> SolveConfig:
+    """``learned_chain``: the learned mode with the between-bias factors."""
+    if mode == "learned_chain":
+        return SolveConfig(mode="learned", bias_chain=True, **kw)
+    return SolveConfig(mode=mode, **kw)
+
+
 def _assert_agree(c) -> None:
     assert c.trans_diff_m < TOL and c.rot_diff_rad < TOL and c.vel_diff_mps < TOL
     assert c.bias_diff < TOL and c.invdepth_rel_diff < TOL
     assert abs(c.gtsam_cost - c.torch_cost) <= 1e-8 * max(1.0, c.gtsam_cost)
 
 
-@pytest.mark.parametrize("mode", ["visual", "learned", "random_walk"])
+@pytest.mark.parametrize("mode", ["visual", "learned", "learned_chain", "random_walk"])
 def test_solvers_agree_without_prior(mode: str) -> None:
     for seed in (0, 1):
-        _assert_agree(compare_window(make_synthetic_window(seed, SMALL), SolveConfig(mode=mode),
+        _assert_agree(compare_window(make_synthetic_window(seed, SMALL), _cfg(mode),
                                      backward=False))
 
 
-@pytest.mark.parametrize("mode", ["learned", "random_walk"])
+@pytest.mark.parametrize("mode", ["learned", "learned_chain", "random_walk"])
 def test_solvers_agree_with_a_yaw_only_first_pose_prior(mode: str) -> None:
-    cfg = SolveConfig(mode=mode, first_tilt_sigma=0.1)
+    cfg = _cfg(mode, first_tilt_sigma=0.1)
     for seed in (0, 1):
         _assert_agree(compare_window(make_synthetic_window(seed, SMALL), cfg, backward=False))
 
@@ -58,9 +65,9 @@ def test_yaw_only_prior_holds_the_world_z_rotation_and_frees_the_tilts() -> None
         SolveConfig(first_tilt_sigma=0.0)
 
 
-@pytest.mark.parametrize("mode", ["learned", "random_walk"])
+@pytest.mark.parametrize("mode", ["learned", "learned_chain", "random_walk"])
 def test_solvers_agree_with_marginalisation_prior(mode: str) -> None:
-    cfg = SolveConfig(mode=mode)
+    cfg = _cfg(mode)
     w = make_synthetic_window(7, WindowPreset(6, 8, 4))
     w2 = marginalize_oldest(solve_window(w, cfg).window, cfg)
     assert w2.prior is not None and w2.n_frames == 5
@@ -135,6 +142,8 @@ def test_gradients_reach_targets_confidences_and_predicted_biases() -> None:
 def test_bad_configurations_raise() -> None:
     with pytest.raises(ConfigError):
         SolveConfig(mode="nonsense")
+    with pytest.raises(ConfigError, match="bias_chain"):
+        SolveConfig(mode="random_walk", bias_chain=True)
     cfg = SolveConfig(mode="learned")
     w = make_synthetic_window(12, WindowPreset(6, 4, 2))
     w2 = marginalize_oldest(solve_window(w, cfg).window, cfg)

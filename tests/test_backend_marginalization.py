@@ -17,6 +17,13 @@ from avio.eval.synthetic_windows import WindowPreset, make_synthetic_window
 TOL_H, TOL_G = 1e-6, 1e-5
 
 
+def _cfg(mode: str, **kw) -> SolveConfig:
+    """``learned_chain``: the learned mode with the between-bias factors."""
+    if mode == "learned_chain":
+        return SolveConfig(mode="learned", bias_chain=True, **kw)
+    return SolveConfig(mode=mode, **kw)
+
+
 def _assert_same_information(window, cfg: SolveConfig) -> None:
     frames, H, g = marginal_information(window, cfg)
     ref_frames, H_ref, g_ref = marginal_information(window, cfg, reference=True)
@@ -25,11 +32,11 @@ def _assert_same_information(window, cfg: SolveConfig) -> None:
     np.testing.assert_allclose(g, g_ref, rtol=0, atol=TOL_G * np.abs(g_ref).max())
 
 
-@pytest.mark.parametrize("mode", ["learned", "random_walk"])
+@pytest.mark.parametrize("mode", ["learned", "learned_chain", "random_walk"])
 def test_fast_marginalisation_equals_the_graph_reference_over_three_slides(mode: str) -> None:
     """First-keyframe priors at the first slide, the previous prior (re-centred away from its
     linearisation point by the solve) at the later ones."""
-    cfg = SolveConfig(mode=mode)
+    cfg = _cfg(mode)
     w = solve_window(make_synthetic_window(3, WindowPreset(7, 10, 4)), cfg).window
     for _ in range(3):
         _assert_same_information(w, cfg)
@@ -54,11 +61,11 @@ def test_fast_marginalisation_with_zero_velocity_and_a_frame_without_patches() -
     _assert_same_information(w, cfg)
 
 
-@pytest.mark.parametrize("mode", ["learned", "random_walk"])
+@pytest.mark.parametrize("mode", ["learned", "learned_chain", "random_walk"])
 def test_the_next_solve_is_the_same_with_either_prior(mode: str) -> None:
     """What matters downstream: the window solved with the fast prior lands where it lands with
     the reference prior."""
-    cfg = SolveConfig(mode=mode)
+    cfg = _cfg(mode)
     w = solve_window(make_synthetic_window(9, WindowPreset(6, 8, 4)), cfg).window
     fast, ref = marginalize_oldest(w, cfg), marginalize_oldest(w, cfg, reference=True)
     np.testing.assert_array_equal(fast.prior.frames, ref.prior.frames)

@@ -26,6 +26,7 @@ from avio.data.types import ImuNoise
 from avio.errors import ConfigError
 from avio.eval.adaptation import AdaptConfig, summarize_ablation
 from avio.eval.synthetic_windows import SmoothTrajectory
+from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
 from avio.geometry import se3
 from avio.geometry.projection import reproject
@@ -112,6 +113,73 @@ def test_match_loss_is_lowest_at_the_true_targets(plane: Path, shift: tuple) -> 
         return float(value)
 
     assert loss(true_uv) < 0.6 * loss(true_uv + torch.tensor(shift, dtype=torch.float64))
+
+
+def test_start_jitter_replay_offsets_and_gradients(plane: Path) -> None:
+    """Off by default; clipped at 3 sigma and seeded; from a zero offset the jittered
+    prediction is the ordinary one, and its gradient reaches the predictor, not the encoder."""
+    assert OnlineLearner(None, BiasNet()).start_offsets(5) is None
+    cfg = LearningConfig(start_jitter_px=4.0)
+    off = OnlineLearner(None, BiasNet(), config=cfg, seed=1).start_offsets(20000)
+    assert off.shape == (20000, 2) and float(off.abs().max()) <= 12.0 + 1e-12
+    assert 3.8 < float(off.std()) < 4.2
+    assert torch.equal(off, OnlineLearner(None, BiasNet(), config=cfg, seed=1).start_offsets(20000))
+    with pytest.raises(ConfigError):
+        LearningConfig(start_jitter_px=-1.0)
+
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    fe = LearnedFrontend(net=net)
+    for i in range(2):
+        fe.add_frame(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
+    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
+    init = pr["uv"] + torch.tensor([2.0, -1.0], dtype=torch.float64)
+    _, target, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    same = fe.predict_jittered(patches, pr["ep"], pr["ed"], init, torch.zeros_like(init))
+    torch.testing.assert_close(same, target, rtol=0, atol=1e-4)
+    moved = fe.predict_jittered(patches, pr["ep"], pr["ed"], init,
+                                OnlineLearner(None, BiasNet(), config=cfg).start_offsets(len(init)))
+    assert moved.requires_grad and not torch.allclose(moved, target)
+    loss, n = match_photometric_loss(pr["images"], pr["uv"], pr["pf"], moved, pr["ed"])
+    assert n > 0
+    loss.backward()
+    assert any(p.grad is not None and bool(p.grad.abs().sum() > 0)
+               for p in net.update.parameters())
+    assert all(p.grad is None for p in net.fnet.parameters())
+
+
+def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
+    """visual_params='delta_head': only the last flow layer gets gradients and steps; the
+    confidences after a step equal the pre-trained ones exactly."""
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    learner = OnlineLearner(net.update, None, config=LearningConfig(
+        visual_params="delta_head", visual_every=1, visual_lr=1e-3, visual_loss="match"))
+    head = {id(p) for p in net.update.delta.parameters()}
+    assert {id(p) for p in learner.visual.params} == head
+    fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
+    for i in range(2):
+        img = (pr["images"][i].numpy() * 255).round().astype(np.uint8)
+        fe.add_frame(i, img)
+        learner.add_image(i, img)
+    learner.start(("visual",))
+    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
+    init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
+    before = fe.predict(patches, pr["ep"], pr["ed"], init)
+    _, target, conf = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    assert target.requires_grad and not conf.requires_grad
+    w = lambda: {k: v.clone() for k, v in net.update.state_dict().items()}  # noqa: E731
+    w0 = w()
+    assert learner.visual_feedback([0, 1], pr["R"], pr["t"], pr["d"], pr["uv"], pr["pf"],
+                                   pr["ep"], pr["ed"], pr["K"], pr["T_bc"], target) is not None
+    assert learner.stats.visual_steps == 1
+    changed = {k for k, v in w().items() if not torch.equal(v, w0[k])}
+    assert changed and all(k.startswith("delta.") for k in changed)
+    after = fe.predict(patches, pr["ep"], pr["ed"], init)
+    assert torch.equal(after.confidence, before.confidence)
+    assert not torch.equal(after.target_uv, before.target_uv)
+    with pytest.raises(ConfigError, match="visual_params"):
+        LearningConfig(visual_params="trunk")
 
 
 def test_bilinear_sampling_interpolates_and_flags_outside() -> None:

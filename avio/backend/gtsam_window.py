@@ -29,7 +29,12 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from avio.backend.problem import SolveConfig, check_window_for, first_pose_information
+from avio.backend.problem import (
+    SolveConfig,
+    bias_chain_sigmas,
+    check_window_for,
+    first_pose_information,
+)
 from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
 from avio.errors import SolverError
@@ -222,6 +227,12 @@ def add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearF
         still = gtsam.noiseModel.Isotropic.Sigma(3, config.zero_velocity_sigma)
         for k in (int(k) for k in np.nonzero(window.zero_velocity)[0] if k in frames):
             graph.add(gtsam.PriorFactorVector(V(k), np.zeros(3), still))
+    if config.bias_chain:
+        sig = bias_chain_sigmas(window)
+        for k in (k for k in frames if k < K - 1):
+            graph.add(gtsam.BetweenFactorConstantBias(
+                B(k), B(k + 1), gtsam.imuBias.ConstantBias(),
+                gtsam.noiseModel.Diagonal.Sigmas(sig[k])))
     if config.mode == "learned":
         for k in frames:
             graph.add(bias_prior_factor(B(k), window.bias_pred_acc[k], window.bias_pred_gyro[k],

@@ -143,6 +143,24 @@ def bias_prior_terms(ba: torch.Tensor, bg: torch.Tensor, ba_hat: torch.Tensor,
     return UnaryTerm(torch.arange(K, device=dev), e, J, info)
 
 
+def bias_chain_terms(ba: torch.Tensor, bg: torch.Tensor, dt: torch.Tensor,
+                     acc_rw: float, gyro_rw: float) -> PairTerm:
+    """Between-bias factors b_{k+1} - b_k of consecutive keyframes (GTSAM
+    BetweenFactor<ConstantBias>, zero measurement), sigma = rw density * sqrt(dt_k)."""
+    K = ba.shape[0]
+    dtype, dev = ba.dtype, ba.device
+    i = torch.arange(K - 1, device=dev)
+    j = i + 1
+    b = torch.cat([ba, bg], -1)
+    eye = torch.eye(6, dtype=dtype, device=dev)
+    J_i = torch.zeros(K - 1, 6, STATE, dtype=dtype, device=dev)
+    J_j = torch.zeros(K - 1, 6, STATE, dtype=dtype, device=dev)
+    J_i[:, :, 9:15], J_j[:, :, 9:15] = -eye, eye
+    dens = torch.tensor([acc_rw] * 3 + [gyro_rw] * 3, dtype=dtype, device=dev)
+    var = dens**2 * dt.to(dtype).clamp_min(1e-9)[:, None]
+    return PairTerm(i, j, b[j] - b[i], J_i, J_j, torch.diag_embed(1.0 / var))
+
+
 def pose_prior_term(R: torch.Tensor, t: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor,
                     sigmas: torch.Tensor | None = None, info: torch.Tensor | None = None
                     ) -> UnaryTerm:

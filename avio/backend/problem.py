@@ -3,7 +3,8 @@
 Both back ends read the same ``SolveConfig`` so that they build the same least-squares problem:
 ``visual`` (poses and inverse depths, frames < n_fixed held fixed), ``learned`` (paper: ImuFactor
 preintegrated at the predicted bias b_hat plus the learned-bias prior) or ``random_walk``
-(CombinedImuFactor, the I_RW baseline). Without a marginalisation prior the gauge of the IMU
+(CombinedImuFactor, the I_RW baseline); ``bias_chain`` adds the random walk's between-bias
+factor to the learned mode. Without a marginalisation prior the gauge of the IMU
 modes is fixed by priors on the first keyframe (pose, velocity and, in random-walk mode, bias).
 """
 
@@ -36,6 +37,11 @@ class SolveConfig:
     first_bias_acc_sigma: float = 0.1  # random-walk mode
     first_bias_gyro_sigma: float = 0.01
     zero_velocity_sigma: float = 0.01  # m/s, prior V(k) = 0 on keyframes flagged standing still
+    # learned mode: also tie consecutive keyframes' biases, b_{k+1} - b_k ~ N(0, rw^2 dt) with
+    # the IMU's random-walk densities (the CombinedImuFactor's bias rows, as a separate factor).
+    # Without it each bias is held only by its own interval and its learned prior, and an
+    # untrained GRU leaves it poorly observable (docs/online_learning.md, "Bias chain").
+    bias_chain: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -46,6 +52,9 @@ class SolveConfig:
             raise ConfigError("first_tilt_sigma must be > 0 (or None)")
         if self.iters < 0 or self.damping < 0:
             raise ConfigError("iters and damping must be >= 0")
+        if self.bias_chain and self.mode != "learned":
+            raise ConfigError("bias_chain applies to the learned mode only (random_walk has "
+                              "its own, visual has no biases)")
 
     @property
     def uses_imu(self) -> bool:
@@ -84,3 +93,12 @@ def first_pose_information(config: SolveConfig, R0: np.ndarray) -> np.ndarray:
             config.first_tilt_sigma**2)
     info[3:, 3:] = np.eye(3) / config.first_trans_sigma**2
     return info
+
+
+def bias_chain_sigmas(window: Window) -> np.ndarray:
+    """(K-1, 6) sigmas of b_{k+1} - b_k per interval: the random-walk densities (acc, gyro)
+    times sqrt(interval seconds)."""
+    noise = window.imu.noise
+    dt = np.where(window.imu_mask, window.imu_dt, 0.0).sum(axis=1)[: window.n_frames - 1]
+    dens = np.array([noise.acc_random_walk] * 3 + [noise.gyro_random_walk] * 3)
+    return dens[None, :] * np.sqrt(np.maximum(dt, 1e-9))[:, None]

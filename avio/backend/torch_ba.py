@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from avio.backend.imu_jacobians import (
+    bias_chain_terms,
     bias_prior_terms,
     imu_information,
     imu_terms,
@@ -335,6 +336,12 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, R, t, v, ba, bg, d, fi
         term = imu_terms(R, t, v, ba, bg, pre, tw.imu.noise.gravity_vector, cov, imu_info)
         Hb, gb = _scatter_pair(Hb, gb, K, term)
         cost = cost + _term_cost(term)
+        if config.bias_chain:
+            dt = torch.where(tw.imu_mask, tw.imu_dt, torch.zeros_like(tw.imu_dt)).sum(1)[:K - 1]
+            noise = tw.imu.noise
+            term = bias_chain_terms(ba, bg, dt, noise.acc_random_walk, noise.gyro_random_walk)
+            Hb, gb = _scatter_pair(Hb, gb, K, term)
+            cost = cost + _term_cost(term)
     unary = []
     if config.mode == "learned":
         unary.append(bias_prior_terms(ba, bg, tw.bias_pred_acc, tw.bias_pred_gyro,

@@ -232,7 +232,8 @@ def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str 
     with open_sequence(data, calib=calib) as seq:
         noise = imu_params_of(seq)
     learner = OnlineLearner(pred.net.update if "visual" in cfg.modules else None,
-                            pred.bias_net if "imu" in cfg.modules else None, noise, cfg.schedule)
+                            pred.bias_net if "imu" in cfg.modules else None, noise, cfg.schedule,
+                            seed=cfg.seed)
     rows: list[dict] = []
     done = -1
     if state is not None:

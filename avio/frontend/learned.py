@@ -330,3 +330,18 @@ class LearnedFrontend:
         edges = EdgeSet(patches, edge_patch, edge_dst, init_uv,
                         target.detach().to(init_uv.dtype), conf.detach().to(init_uv.dtype))
         return edges, target, conf
+
+    def predict_jittered(self, patches: PatchSet, edge_patch: torch.Tensor,
+                         edge_dst: torch.Tensor, init_uv: torch.Tensor, offsets: torch.Tensor
+                         ) -> torch.Tensor:
+        """Targets (E,2, full-resolution px, with gradients into the predictor) of every edge
+        predicted from ``init_uv + offsets``: the start-jitter replay of online learning."""
+        pf, dst, rank = self._slots(patches, edge_dst)
+        s = self._scale()
+        with torch.no_grad():
+            feats = self.store.features()
+            gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
+        coords = (init_uv + offsets.to(init_uv.dtype)).float() * s
+        with torch.enable_grad():
+            delta, _ = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
+        return (coords + delta) / s

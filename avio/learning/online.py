@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 MODULES = ("visual", "imu")
 VISUAL_LOSSES = ("ba", "match", "both")
+VISUAL_PARAMS = ("all", "delta_head")
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,17 @@ class LearningConfig:
     photometric_radius: int = 1  # patch (2r+1)^2 pixels
     photometric_zero_mean: bool = True
     image_blur_sigma: float = 1.0  # px, images blurred before the photometric loss
+    # Start-jitter replay (not in the paper): with > 0, every learning frame also predicts all
+    # edges from starts moved by Gaussian noise of this sigma (full-resolution px, clipped at
+    # 3 sigma) and adds the match loss of those targets. Tracking with the IMU hands the
+    # predictor starts within a pixel or two, so learning only there teaches it to forget the
+    # larger corrections that bootstrapping and visual-only tracking need
+    # (docs/online_learning.md, "Start-jitter replay").
+    start_jitter_px: float = 0.0
+    # which of the correspondence predictor's weights the visual loss updates: "all", or
+    # "delta_head" (the last flow layer only: the confidences, which the solver's weights come
+    # from, stay exactly the pre-trained ones)
+    visual_params: str = "all"
     max_grad_norm: float = 1.0  # gradient clipping of each step
     explode_factor: float = 20.0  # a loss above this x the running median is skipped
     rollback_after: int = 5  # consecutive bad steps before the weights roll back
@@ -70,11 +82,16 @@ class LearningConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.trust_bias_after <= 1:
             raise ConfigError(f"trust_bias_after must lie in [0, 1], got {self.trust_bias_after}")
+        if self.visual_params not in VISUAL_PARAMS:
+            raise ConfigError(f"visual_params must be one of {VISUAL_PARAMS}, got "
+                              f"{self.visual_params!r}")
         if self.visual_loss not in VISUAL_LOSSES:
             raise ConfigError(f"visual_loss must be one of {VISUAL_LOSSES}, got "
                               f"{self.visual_loss!r}")
-        if self.photometric_radius < 0 or self.image_blur_sigma < 0:
-            raise ConfigError("photometric_radius and image_blur_sigma must be >= 0")
+        if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
+                not self.start_jitter_px >= 0:
+            raise ConfigError("photometric_radius, image_blur_sigma and start_jitter_px must be "
+                              ">= 0")
 
 
 # The paper's schedule, and one that learns within a few CPU epochs (docs/online_learning.md).
@@ -210,26 +227,42 @@ class _GuardedOptimizer:
         self._good = self._snapshot()
 
 
+def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:
+    """The part of the predictor the visual loss updates (``visual_params``); with
+    ``delta_head`` the rest is frozen (requires_grad off), so no gradient is computed for it."""
+    if cfg.visual_params == "all":
+        return predictor
+    head = getattr(predictor, "delta", None)
+    if not isinstance(head, nn.Module):
+        raise ConfigError("visual_params 'delta_head' needs a predictor with a .delta head")
+    for p in predictor.parameters():
+        p.requires_grad_(False)
+    for p in head.parameters():
+        p.requires_grad_(True)
+    return head
+
+
 class OnlineLearner:
     """Holds the learnable predictors, their optimisers and the frames' images; the tracker
     calls :meth:`visual_feedback` and :meth:`imu_feedback` once per tracked frame."""
 
     def __init__(self, predictor: nn.Module | None, bias_net: BiasNet | None,
                  imu_noise: ImuNoise | None = None, config: LearningConfig | None = None,
-                 ) -> None:
+                 seed: int = 0) -> None:
         self.cfg = config or LearningConfig()
         self.stats = LearningStats()
         self.imu_noise = imu_noise or ImuNoise()
         self.predictor = predictor
         self.bias_net = bias_net
         self.visual = (None if predictor is None else
-                       _GuardedOptimizer("visual", predictor, self.cfg.visual_lr, self.cfg,
-                                         self.stats))
+                       _GuardedOptimizer("visual", _visual_trainable(predictor, self.cfg),
+                                         self.cfg.visual_lr, self.cfg, self.stats))
         self.imu = (None if bias_net is None else
                     _GuardedOptimizer("imu", bias_net, self.cfg.imu_lr, self.cfg, self.stats))
         self.modules: set[str] = set()
         self.modules_ever: set[str] = set()  # every module started at some point
         self.images: dict[int, torch.Tensor] = {}
+        self.generator = torch.Generator().manual_seed(seed)
 
     # ------------------------------------------------------------------ switching
     def start(self, modules: tuple[str, ...] | list[str] = MODULES) -> None:
@@ -270,14 +303,25 @@ class OnlineLearner:
             del self.images[fid]
 
     # ------------------------------------------------------------------ feedback
+    def start_offsets(self, n: int, dtype: torch.dtype = torch.float64) -> torch.Tensor | None:
+        """Offsets (n,2), full-resolution px, of the start-jitter replay; None when it is off."""
+        sigma = self.cfg.start_jitter_px
+        if sigma <= 0:
+            return None
+        noise = torch.randn((n, 2), generator=self.generator, dtype=torch.float64)
+        return (noise.clamp(-3.0, 3.0) * sigma).to(dtype)
+
     def visual_feedback(self, frame_ids: list[int], R_wb: torch.Tensor, t_wb: torch.Tensor,
                         inv_depth: torch.Tensor, patch_uv: torch.Tensor,
                         patch_frame: torch.Tensor, edge_patch: torch.Tensor,
                         edge_dst: torch.Tensor, intrinsics: torch.Tensor, T_bc: torch.Tensor,
-                        target_uv: torch.Tensor | None = None) -> float | None:
+                        target_uv: torch.Tensor | None = None,
+                        jittered_uv: torch.Tensor | None = None) -> float | None:
         """The visual loss of the differentiable window solution (frames in window order,
         ``patch_frame`` / ``edge_dst`` local) and / or of the predicted ``target_uv`` (E,2),
-        as ``visual_loss`` says; accumulates its gradient, steps when due."""
+        as ``visual_loss`` says, plus the match loss of ``jittered_uv`` (E,2: the same edges
+        predicted from jittered starts, see ``start_jitter_px``); accumulates its gradient,
+        steps when due."""
         if not self.learns("visual") or any(f not in self.images for f in frame_ids):
             return None
         images = torch.stack([self.images[f] for f in frame_ids])
@@ -289,6 +333,10 @@ class OnlineLearner:
         if self.cfg.visual_loss in ("match", "both") and target_uv is not None:
             terms.append(match_photometric_loss(images, patch_uv[edge_patch],
                                                 patch_frame[edge_patch], target_uv, edge_dst,
+                                                r, zm))
+        if jittered_uv is not None:
+            terms.append(match_photometric_loss(images, patch_uv[edge_patch],
+                                                patch_frame[edge_patch], jittered_uv, edge_dst,
                                                 r, zm))
         terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
         if not terms:

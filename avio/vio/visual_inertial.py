@@ -105,13 +105,18 @@ class VioConfig:
     min_edges: int = 40
     max_median_residual_frac: float = 0.05  # of the image width, after the solve
     max_speed: float = 20.0  # m/s: faster is a diverged solve
-    # learned-bias prior (paper Eq. 11-12)
-    bias_prior_sigma_acc: float = 0.02
-    bias_prior_sigma_gyro: float = 0.002
+    # learned-bias prior (paper Eq. 11-12). With the bias chain (below) it is loose: the chain
+    # carries the bias from keyframe to keyframe and the prior adds the GRU's prediction. The
+    # paper's model alone (no chain, 0.02 / 0.002) is 1.2-5x worse than random walk with an
+    # untrained GRU on every synthetic sequence (docs/online_learning.md, "Bias chain").
+    bias_prior_sigma_acc: float = 0.1
+    bias_prior_sigma_gyro: float = 0.01
     # The GRU's previous-bias input: "window_mean" (default) averages the VIBA biases of the
     # window's keyframes; "previous" takes the newest one's, a single-interval estimate whose
     # noise the untrained GRU passes on (default sequence: 0.061 m against 0.041 m).
     bias_input: str = "window_mean"
+    # learned bias: also the random walk's between-bias factors (SolveConfig.bias_chain)
+    bias_chain: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -178,7 +183,8 @@ class VisualInertialOdometry(VisualOdometry):
             first_tilt_sigma=self.vcfg.first_tilt_sigma,
             first_trans_sigma=self.vcfg.first_trans_sigma,
             first_vel_sigma=self.vcfg.first_vel_sigma,
-            zero_velocity_sigma=self.vcfg.zero_velocity_sigma)
+            zero_velocity_sigma=self.vcfg.zero_velocity_sigma,
+            bias_chain=self.vcfg.bias_chain and self.vcfg.solve_mode == "learned")
         if self.vcfg.imu_bias == "learned":
             self.bias_net = bias_net if bias_net is not None else BiasNet()
             self.bias_net.eval()
@@ -336,8 +342,8 @@ class VisualInertialOdometry(VisualOdometry):
             sol = window_gauss_newton(tw, cfg)
             learning.visual_feedback(self.graph.frame_ids, sol.R_wb, sol.t_wb, sol.inv_depth,
                                      tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
-                                     self.K, self.T_bc, tw.target_uv)
-            self._grad_match = None
+                                     self.K, self.T_bc, tw.target_uv, self._jittered)
+            self._grad_match = self._jittered = None
         if learning.learns("imu") and out.n_frames >= 2:
             prev = np.r_[0, np.arange(out.n_frames - 2)]  # keyframe before each interval's start
             states = (out.R_wb[:-1], out.t_wb[:-1], out.v_w[:-1], out.R_wb[1:], out.t_wb[1:],

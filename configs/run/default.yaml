@@ -43,6 +43,7 @@ window_prior: marginal
 min_edges: 40
 max_median_residual_frac: 0.05
 max_speed: 20.0
-bias_prior_sigma_acc: 0.02
-bias_prior_sigma_gyro: 0.002
+bias_prior_sigma_acc: 0.1
+bias_prior_sigma_gyro: 0.01
 bias_input: window_mean
+bias_chain: true
