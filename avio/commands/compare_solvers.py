@@ -2,7 +2,7 @@
 
     avio-compare [--data DIR | --window FILE...] [--windows N]
         [--dtype float64|float32] [--mode learned|random_walk|visual] [--preset cpu|full]
-        [--marginalized] [--json PATH]
+        [--no-bias-chain] [--marginalized] [--json PATH]
 
 With --data DIR (an ASL sequence with ground truth) windows follow that sequence: its true
 keyframe states, raw IMU, calibration and IMU noise, with a random scene of points seen from the
@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     ap.add_argument("--mode", choices=MODES, default="learned")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    ap.add_argument("--no-bias-chain", action="store_true",
+                    help="learned mode: the paper's model, without the between-bias factors "
+                         "that tracking adds by default (VioConfig.bias_chain)")
     ap.add_argument("--marginalized", action="store_true")
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--damping", type=float, default=1e-4)
@@ -88,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     config = SolveConfig(mode=args.mode, iters=args.iters, damping=args.damping,
-                         n_fixed=args.n_fixed)
+                         n_fixed=args.n_fixed,
+                         bias_chain=args.mode == "learned" and not args.no_bias_chain)
     dtype = getattr(torch, args.dtype)
     n = len(args.window) if args.window else args.windows
     results, failed = [], []
@@ -103,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarize(results)
     summary["gtsam_failed_windows"] = failed
     summary.update(mode=args.mode, dtype=args.dtype, preset=args.preset,
-                   marginalized=bool(args.marginalized))
+                   marginalized=bool(args.marginalized), bias_chain=config.bias_chain)
     if args.json:
         atomic_write_text(args.json, json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if not k.endswith("cost")}, indent=2))
