@@ -337,9 +337,9 @@ def _vi_system(tw: TorchWindow, config: SolveConfig, pre, R, t, v, ba, bg, d, fi
         Hb, gb = _scatter_pair(Hb, gb, K, term)
         cost = cost + _term_cost(term)
         if config.bias_chain:
-            dt = torch.where(tw.imu_mask, tw.imu_dt, torch.zeros_like(tw.imu_dt)).sum(1)[:K - 1]
             noise = tw.imu.noise
-            term = bias_chain_terms(ba, bg, dt, noise.acc_random_walk, noise.gyro_random_walk)
+            term = bias_chain_terms(ba, bg, pre.dt, noise.acc_random_walk,
+                                    noise.gyro_random_walk)
             Hb, gb = _scatter_pair(Hb, gb, K, term)
             cost = cost + _term_cost(term)
     unary = []

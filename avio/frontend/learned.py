@@ -317,15 +317,7 @@ class LearnedFrontend:
         encoder's features are constants). Returns the detached EdgeSet too. The edge cache is
         dropped: the predictor's weights are about to change."""
         self.edge_cache = EdgeCache()
-        pf, dst, rank = self._slots(patches, edge_dst)
-        s = self._scale()
-        with torch.no_grad():
-            feats = self.store.features()
-            gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
-        coords = init_uv.float() * s
-        with torch.enable_grad():
-            delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
-        target = (coords + delta) / s
+        target, conf = self._predict_with_grad(patches, edge_patch, edge_dst, init_uv)
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         edges = EdgeSet(patches, edge_patch, edge_dst, init_uv,
                         target.detach().to(init_uv.dtype), conf.detach().to(init_uv.dtype))
@@ -336,12 +328,20 @@ class LearnedFrontend:
                          ) -> torch.Tensor:
         """Targets (E,2, full-resolution px, with gradients into the predictor) of every edge
         predicted from ``init_uv + offsets``: the start-jitter replay of online learning."""
+        return self._predict_with_grad(patches, edge_patch, edge_dst,
+                                       init_uv + offsets.to(init_uv.dtype))[0]
+
+    def _predict_with_grad(self, patches: PatchSet, edge_patch: torch.Tensor,
+                           edge_dst: torch.Tensor, start_uv: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One network call from ``start_uv`` (full-resolution px) with gradients into the
+        predictor: targets (E,2, full-resolution px) and unclamped confidences (E,2)."""
         pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
         with torch.no_grad():
             feats = self.store.features()
             gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
-        coords = (init_uv + offsets.to(init_uv.dtype)).float() * s
+        coords = start_uv.float() * s
         with torch.enable_grad():
-            delta, _ = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
-        return (coords + delta) / s
+            delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
+        return (coords + delta) / s, conf
