@@ -55,6 +55,18 @@ def test_recorder_returns_the_teachers_outputs_and_keeps_every_nth_call() -> Non
         CallRecorder(net, every=0)
 
 
+def test_recorder_driven_by_a_student_returns_its_outputs_and_keeps_the_teachers() -> None:
+    net, args = _call_inputs(0)
+    student = make_student(net, 16).eval()
+    with torch.no_grad():
+        teacher_out, student_out = net.predict(*args), student.predict(*args)
+        rec = CallRecorder(net, every=1, min_edges=1, jitter_px=0.0, student=student)
+        got = rec(*args)
+    assert torch.allclose(got[0], student_out[0]) and torch.allclose(got[1], student_out[1])
+    assert torch.allclose(rec.calls[0].delta, teacher_out[0])
+    assert torch.allclose(rec.calls[0].conf, teacher_out[1])
+
+
 def _recorded(n: int) -> tuple[FrontendNet, list]:
     calls = []
     for seed in range(n):

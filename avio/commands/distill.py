@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weigh delta errors by the teacher's confidence to this power")
     p.add_argument("--init-student", default=None,
                    help="start the student from these weights (same update_dim)")
+    p.add_argument("--record-with", default=None,
+                   help="track with these (student) weights while the teacher labels the calls "
+                        "(a DAgger round; combine with --init-student)")
     p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=2)
@@ -70,9 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _record(out: Path, teacher_path: Path, seqs: list[tuple[str, dict]], every: int) -> dict:
-    """Render (if missing) and track each sequence with the teacher, keeping its calls;
-    returns name -> list of RecordedCall (cached in OUT/calls/<name>.pt)."""
+def _record(out: Path, teacher_path: Path, seqs: list[tuple[str, dict]], every: int,
+            driver: Path | None = None) -> dict:
+    """Render (if missing) and track each sequence with the teacher (or with ``driver``'s
+    predictor, the teacher labelling), keeping its calls; returns name -> list of
+    RecordedCall (cached in OUT/calls/<name>.pt)."""
     from avio.data import open_sequence
     from avio.data.synthetic.generate import generate_sequence
     from avio.frontend.learned import LearnedFrontend
@@ -82,7 +87,8 @@ def _record(out: Path, teacher_path: Path, seqs: list[tuple[str, dict]], every: 
 
     calls = {}
     for k, (name, args) in enumerate(seqs):
-        cache = out / "calls" / f"{name}_every{every}.pt"
+        tag = f"_by_{driver.stem}" if driver is not None else ""
+        cache = out / "calls" / f"{name}_every{every}{tag}.pt"
         if cache.is_file():
             calls[name] = [RecordedCall(**c) for c in load_checkpoint(cache)["calls"]]
             print(f"[{k + 1}/{len(seqs)}] {name}: {len(calls[name])} calls (recorded before)",
@@ -96,7 +102,8 @@ def _record(out: Path, teacher_path: Path, seqs: list[tuple[str, dict]], every: 
         t0 = time.perf_counter()
         net = load_frontend(teacher_path)
         frontend = LearnedFrontend(net=net, edge_reuse_px=0.0)  # every call goes through predict
-        recorder = CallRecorder(net, every=every)
+        recorder = CallRecorder(net, every=every,
+                                student=load_frontend(driver) if driver is not None else None)
         net.predict = recorder  # instance attribute: the frontend's calls come here
         with open_sequence(path) as seq:
             run_visual_inertial(seq, frontend, progress=False)
@@ -133,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
                         warmup_steps=a.warmup_steps, delta_conf_power=a.delta_conf_power)
     seqs = training_sequences(a.sequences, a.seconds)
     calls = _record(out, teacher_path, seqs, a.every)
+    if a.record_with:  # the student's own states join the teacher's
+        more = _record(out, teacher_path, seqs, a.every, Path(a.record_with))
+        calls = {n: calls[n] + more[n] for n in calls}
     names = [n for n, _ in seqs]
     train = [c for n in names[:-1] for c in calls[n]]
     val = calls[names[-1]]

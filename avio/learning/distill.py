@@ -48,13 +48,18 @@ class CallRecorder:
     Tracking mostly asks for edges whose start is already within a fraction of a pixel, so each
     kept call is recorded a second time with every start moved by a random offset (per edge a
     Gaussian of standard deviation uniform in [0, ``jitter_px``] feature px): the student also
-    learns the teacher's larger corrections. What tracking gets is the unmoved call's output."""
+    learns the teacher's larger corrections. What tracking gets is the unmoved call's output:
+    the teacher's, or with ``student`` given, the student's (the states the student's own
+    tracking visits, labelled by the teacher: a DAgger round). Both share the encoders, so the
+    correlation is computed once."""
 
     def __init__(self, net: FrontendNet, every: int = 4, min_edges: int = 64,
-                 jitter_px: float = 1.5, seed: int = 0) -> None:
+                 jitter_px: float = 1.5, seed: int = 0,
+                 student: FrontendNet | None = None) -> None:
         if every < 1:
             raise ConfigError(f"every must be >= 1, got {every}")
         self.net, self.every, self.min_edges = net, int(every), int(min_edges)
+        self.student = student
         self.jitter_px = float(jitter_px)
         self.gen = torch.Generator().manual_seed(seed)
         self.calls: list[RecordedCall] = []
@@ -72,6 +77,9 @@ class CallRecorder:
             self.calls.append(RecordedCall(corr.half(), ctx.half(), edge_patch.clone(),
                                            src.clone(), dst.clone(), delta.float().clone(),
                                            conf.float().clone()))
+        if self.student is not None:
+            st = self.student.update
+            return st.refine(st.embed(corr, ctx[edge_patch]), edge_patch, src, dst)
         return delta, conf
 
     def __call__(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
