@@ -67,7 +67,7 @@ class CallRecorder:
 
     def _run(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
              edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor,
-             src: torch.Tensor, dst: torch.Tensor, keep: bool
+             src: torch.Tensor, dst: torch.Tensor, keep: bool, returned: bool = True
              ) -> tuple[torch.Tensor, torch.Tensor]:
         cfg, up = self.net.config, self.net.update
         corr = correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords, cfg.corr_radius,
@@ -77,7 +77,7 @@ class CallRecorder:
             self.calls.append(RecordedCall(corr.half(), ctx.half(), edge_patch.clone(),
                                            src.clone(), dst.clone(), delta.float().clone(),
                                            conf.float().clone()))
-        if self.student is not None:
+        if self.student is not None and returned:
             st = self.student.update
             return st.refine(st.embed(corr, ctx[edge_patch]), edge_patch, src, dst)
         return delta, conf
@@ -96,7 +96,7 @@ class CallRecorder:
             n = coords.shape[0]
             sigma = torch.rand(n, 1, generator=self.gen) * self.jitter_px
             moved = coords + sigma * torch.randn(n, 2, generator=self.gen)
-            self._run(feats, gmap, ctx, edge_patch, edge_dst, moved, src, dst, True)
+            self._run(feats, gmap, ctx, edge_patch, edge_dst, moved, src, dst, True, False)
         return out
 
 
@@ -105,8 +105,9 @@ def make_student(teacher: FrontendNet, update_dim: int, seed: int = 0) -> Fronte
     wide."""
     if update_dim < 8:
         raise ConfigError(f"update_dim must be >= 8, got {update_dim}")
-    torch.manual_seed(seed)
-    student = FrontendNet(dataclasses.replace(teacher.config, update_dim=int(update_dim)))
+    with torch.random.fork_rng():  # the caller's random state is left as it was
+        torch.manual_seed(seed)
+        student = FrontendNet(dataclasses.replace(teacher.config, update_dim=int(update_dim)))
     student.fnet.load_state_dict(teacher.fnet.state_dict())
     student.inet.load_state_dict(teacher.inet.state_dict())
     return student
