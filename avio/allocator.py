@@ -10,7 +10,6 @@ few hundred MB of freed heap costs nothing else; other C libraries are left alon
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import sys
 
 # glibc's mallopt parameters (malloc.h)
@@ -24,10 +23,8 @@ def keep_freed_memory() -> bool:
     """Set glibc's allocator to keep freed blocks for reuse; False where it is not glibc."""
     if not sys.platform.startswith("linux"):
         return False
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name or "libc.so.6")
-        mallopt = libc.mallopt
+    try:  # the symbols already loaded into the process (no ldconfig subprocess to find libc)
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):  # musl and others have no mallopt
         return False
     ok = [mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD), mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD),

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import torch
 
 from avio.errors import ConfigError
-from avio.learning.correspondence import correlation
 from avio.learning.frontend_net import FrameFeatures, FrontendNet
 
 
@@ -69,26 +68,21 @@ class CallRecorder:
              edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor,
              src: torch.Tensor, dst: torch.Tensor, keep: bool, returned: bool = True
              ) -> tuple[torch.Tensor, torch.Tensor]:
-        cfg, up = self.net.config, self.net.update
-        corr = correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords, cfg.corr_radius,
-                           cfg.patch_radius)
-        delta, conf = up.refine(up.embed(corr, ctx[edge_patch]), edge_patch, src, dst)
+        corr = self.net.edge_correlation(feats, gmap, edge_patch, edge_dst, coords)
+        delta, conf = self.net.update(corr, ctx[edge_patch], edge_patch, src, dst)
         if keep:
             self.calls.append(RecordedCall(corr.half(), ctx.half(), edge_patch.clone(),
                                            src.clone(), dst.clone(), delta.float().clone(),
                                            conf.float().clone()))
         if self.student is not None and returned:
-            st = self.student.update
-            return st.refine(st.embed(corr, ctx[edge_patch]), edge_patch, src, dst)
+            return self.student.update(corr, ctx[edge_patch], edge_patch, src, dst)
         return delta, conf
 
     def __call__(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
                  patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                  coords: torch.Tensor, frame_rank: torch.Tensor | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor]:
-        src, dst = patch_frame[edge_patch], edge_dst
-        if frame_rank is not None:
-            src, dst = frame_rank[src], frame_rank[dst]
+        src, dst = self.net.edge_frames(patch_frame, edge_patch, edge_dst, frame_rank)
         keep = self.seen % self.every == 0 and edge_patch.numel() >= self.min_edges
         self.seen += 1
         out = self._run(feats, gmap, ctx, edge_patch, edge_dst, coords, src, dst, keep)
@@ -136,9 +130,8 @@ def distill_terms(student: FrontendNet, call: RecordedCall, conf_power: float = 
 
     The confidences are matched as logits: the solver uses them cubed, so a difference near 1
     matters as much as one near 0.5."""
-    up = student.update
-    x = up.embed(call.corr.float(), call.context.float()[call.edge_patch])
-    delta, conf = up.refine(x, call.edge_patch, call.src, call.dst)
+    delta, conf = student.update(call.corr.float(), call.context.float()[call.edge_patch],
+                                 call.edge_patch, call.src, call.dst)
     eps = 1e-4
     if conf_power:
         w = call.conf ** conf_power

@@ -122,15 +122,28 @@ class FrontendNet(nn.Module):
                     ) -> torch.Tensor:
         """Per-edge features (E,dim) from the correlation at ``coords``: the costly part, which
         depends on nothing but the edge's own patch, target frame and start."""
-        corr = correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords,
+        return self.update.embed(self.edge_correlation(feats, gmap, edge_patch, edge_dst, coords),
+                                 ctx[edge_patch])
+
+    def edge_correlation(self, feats: FrameFeatures, gmap: torch.Tensor,
+                         edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor
+                         ) -> torch.Tensor:
+        """The correlation rows (E, corr_dim) of the edges at their starts ``coords``."""
+        return correlation(gmap, feats.pyramid, edge_patch, edge_dst, coords,
                            self.config.corr_radius, self.config.patch_radius)
-        return self.update.embed(corr, ctx[edge_patch])
 
     def refine_edges(self, x: torch.Tensor, patch_frame: torch.Tensor, edge_patch: torch.Tensor,
                      edge_dst: torch.Tensor, frame_rank: torch.Tensor | None = None
                      ) -> tuple[torch.Tensor, torch.Tensor]:
         """Flow delta and confidence of edges with features ``x`` (see :meth:`predict`)."""
+        return self.update.refine(x, edge_patch,
+                                  *self.edge_frames(patch_frame, edge_patch, edge_dst, frame_rank))
+
+    @staticmethod
+    def edge_frames(patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                    frame_rank: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each edge's source and target frame as the predictor sees them (time ranks)."""
         src, dst = patch_frame[edge_patch], edge_dst
         if frame_rank is not None:
             src, dst = frame_rank[src], frame_rank[dst]
-        return self.update.refine(x, edge_patch, src, dst)
+        return src, dst
