@@ -286,7 +286,7 @@ def test_learning_starts_and_stops_mid_sequence_and_updates_only_the_predictors(
     with open_sequence(room, stop=58) as seq:
         learner = OnlineLearner(net.update, bias, imu_params_of(seq),
                                 LearningConfig(visual_every=3, visual_lr=1e-4))
-        cfg = VioConfig()
+        cfg = VioConfig(skip_flow_frac=0.0)  # every frame a learning iteration
         cam = seq.camera
         vio = VisualInertialOdometry(LearnedFrontend(net=net), cam.intrinsics, seq.T_bc,
                                      (cam.width, cam.height), imu_params_of(seq), cfg,

@@ -114,6 +114,31 @@ def test_the_marginalisation_prior_follows_the_window(room: Path) -> None:
         assert widest > 2
 
 
+@pytest.mark.slow
+def test_frames_that_barely_moved_are_skipped_and_still_get_poses(room: Path) -> None:
+    """Skipping (``skip_flow_frac``) leaves frames out of tracking, never more than
+    ``max_skipped_run`` in a row, and every skipped frame still gets a metric pose."""
+    from avio.vio.visual_inertial import VisualInertialOdometry
+
+    full, ev_full = _run(room, start=40, skip_flow_frac=0.0)
+    skip, ev_skip = _run(room, start=40, skip_flow_frac=0.02)
+    assert full["skipped_frames"] == 0
+    assert 0 < skip["skipped_frames"] < skip["frames"] / 2
+    assert len(skip["t_ns"]) == skip["frames"] and np.isfinite(skip["p_wb"]).all()
+    assert ev_skip["ate_se3"]["rmse"] < 0.05 and ev_full["ate_se3"]["rmse"] < 0.05
+    with open_sequence(room, start=40, stop=110) as seq:
+        cam = seq.camera
+        vio = VisualInertialOdometry(OracleFrontend(seq), cam.intrinsics, seq.T_bc,
+                                     (cam.width, cam.height), seq.imu_noise,
+                                     VioConfig(skip_flow_frac=0.05, max_skipped_run=2))
+        for i in range(len(seq)):
+            f = seq.frame(i)
+            vio.track(i, int(f.t_ns), f.image, f.imu)
+            assert i not in vio.skipped or i not in vio.graph.frame_ids
+    runs = np.split(np.asarray(vio.skipped), np.nonzero(np.diff(vio.skipped) > 1)[0] + 1)
+    assert vio.skipped and max(len(r) for r in runs) == 2
+
+
 def test_config_is_validated() -> None:
     with pytest.raises(ConfigError, match="backend"):
         VioConfig(backend="ceres")
@@ -123,6 +148,8 @@ def test_config_is_validated() -> None:
         VioConfig(bias_input="median")
     with pytest.raises(ConfigError, match="window_prior"):
         VioConfig(window_prior="none")
+    with pytest.raises(ConfigError, match="skip_flow_frac"):
+        VioConfig(skip_flow_frac=-0.01)
     with pytest.raises(ConfigError, match="max_keyframe_gap"):
         base = VioConfig()
         VioConfig(tracking=dataclasses.replace(base.tracking, max_keyframe_gap=None))

@@ -49,6 +49,7 @@ class OdometryEvalConfig:
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
     encoder_runtime: Literal["onnx", "torch"] = "onnx"  # learned: what runs the encoder
     edge_reuse_px: float | None = None  # learned: None = the mode's default (vio 2 px, vo 0)
+    skip_flow_frac: float | None = None  # vio: None = VioConfig's default (frames left out)
     start: int = 0  # first frame of every sequence
     max_frames: int | None = None
     out: str = "outputs/eval_odometry"  # folder for the trajectories
@@ -72,6 +73,7 @@ _KEYS = {
     "backend": "backend", "imu_bias": "imu_bias", "weights": "weights",
     "iterations": "iterations", "input_size": "input_size", "start": "start",
     "encoder_runtime": "encoder_runtime", "edge_reuse_px": "edge_reuse_px",
+    "skip_flow_frac": "skip_flow_frac",
     "max_frames": "max_frames", "out": "out", "json": "json", "threads": "threads",
     "patches": "tracking.patches_per_frame", "updates": "tracking.updates",
     "confidence_power": "tracking.confidence_power",
@@ -100,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--edge-frame-radius", type=int, default=None,
                    help="edge budget: link patches to window frames at most this many "
                         "positions away (default: every window frame)")
+    p.add_argument("--skip-flow-frac", type=float, default=d.skip_flow_frac, metavar="FRAC",
+                   help="vio: leave out frames that moved less than this fraction of the "
+                        "width (default: VioConfig's; 0: track every frame)")
     p.add_argument("--out", default=d.out, help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=d.threads)
@@ -158,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
                                edge_reuse_px=cfg.edge_reuse_px if learned else None,
                                mode=cfg.mode)
             if cfg.mode == "vio":
+                skip = {} if cfg.skip_flow_frac is None else {"skip_flow_frac": cfg.skip_flow_frac}
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
-                                 backend=cfg.backend, imu_bias=cfg.imu_bias)
+                                 backend=cfg.backend, imu_bias=cfg.imu_bias, **skip)
                 res = run_visual_inertial(seq, fe, vcfg, cfg.max_frames, record_edges=True)
             else:
                 res = run_visual_odometry(seq, fe, config, cfg.max_frames, record_edges=True)
@@ -168,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         stem += f"_seed{seed}" if len(cfg.seeds) > 1 else ""
         traj = save_trajectory(res, Path(cfg.out) / f"{stem}.txt")
         row = {"sequence": labels[data], "frontend": name, "seed": seed, "mode": cfg.mode,
-               "frames": res["frames"],
+               "frames": res["frames"], "skipped_frames": res.get("skipped_frames", 0),
                "fps": res["frames"] / res["wall_s"], "trajectory": str(traj),
                "network_input_size": getattr(fe, "input_size", None)}
         if ev:

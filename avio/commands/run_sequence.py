@@ -52,6 +52,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--max-frames", type=int, default=None, help="track at most this many")
     ap.add_argument("--patches", type=int, default=None, help="patches per frame")
     ap.add_argument("--updates", type=int, default=None, help="front end + solver rounds")
+    ap.add_argument("--skip-flow-frac", type=float, default=None, metavar="FRAC",
+                    help="VIO: leave out frames whose predicted motion is below this fraction "
+                         "of the image width (0: track every frame; VioConfig.skip_flow_frac)")
     ap.add_argument("--confidence-power", type=float, default=None,
                     help="solver weight = confidence ** this (default: the front end's own)")
     ap.add_argument("--learn", default=None, metavar="MODULES",
@@ -79,8 +82,8 @@ def build_config(args: argparse.Namespace):  # noqa: ANN201 - VioConfig (lazy im
     track = {k: v for k, v in (("patches_per_frame", args.patches), ("updates", args.updates),
                                ("confidence_power", args.confidence_power),
                                ("seed", args.seed)) if v is not None}
-    top = {k: v for k, v in (("backend", args.backend), ("imu_bias", args.imu_bias))
-           if v is not None}
+    top = {k: v for k, v in (("backend", args.backend), ("imu_bias", args.imu_bias),
+                             ("skip_flow_frac", args.skip_flow_frac)) if v is not None}
     return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, **track), **top)
 
 
@@ -207,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             summary["init_attempts"] = result["init_attempts"]
             summary["reinitialisation_log"] = result["reinitialisations"]
             summary["zero_velocity_frames"] = result["zero_velocity_frames"]
+            summary["skipped_frames"] = result["skipped_frames"]
             write_keyframes(out / "keyframes.csv", result["keyframes"])
         if learner is not None:
             summary["learning"] = _save_learned(learner, frontend, bias_net, out, args)

@@ -137,5 +137,6 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
     out = _track(seq, vio, max_frames, progress, with_imu=True, switches=switches)
     out.update(init=vio.init, init_attempts=vio.init_attempts,
                reinitialisations=vio.reinitialisations,
-               zero_velocity_frames=vio.zero_velocity_frames, keyframes=vio.keyframes())
+               zero_velocity_frames=vio.zero_velocity_frames,
+               skipped_frames=len(vio.skipped), keyframes=vio.keyframes())
     return out

@@ -117,6 +117,15 @@ class VioConfig:
     bias_input: str = "window_mean"
     # learned bias: also the random walk's between-bias factors (SolveConfig.bias_chain)
     bias_chain: bool = True
+    # Frames that barely moved (real time on a CPU). After initialisation, a frame into which
+    # the newest keyframe's patches move by less than skip_flow_frac of the image width (mean,
+    # at the IMU-predicted pose) is not tracked: no encoder, front end or solve. Its pose is
+    # that prediction, kept relative to the newest keyframe (so it follows that keyframe's later
+    # corrections); its IMU joins the next frame's interval. At most max_skipped_run frames
+    # since the newest keyframe (1: the window sees at least every other frame; frame ids
+    # count frames). 0 tracks every frame.
+    skip_flow_frac: float = 0.02
+    max_skipped_run: int = 1
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -143,6 +152,8 @@ class VioConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.init_max_window_s < self.init_window_s:
             raise ConfigError("init_max_window_s must be >= init_window_s")
+        if not (self.skip_flow_frac >= 0 and self.max_skipped_run >= 0):
+            raise ConfigError("skip_flow_frac and max_skipped_run must be >= 0")
 
     @property
     def solve_mode(self) -> str:
@@ -200,6 +211,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.reinitialisations: list[dict] = []
         self.keyframe_log: list[dict] = []
         self.zero_velocity_frames = 0
+        self.skipped: list[int] = []  # ids of frames not tracked because they barely moved
         self._first_t_ns: int | None = None
         self._first_id: int | None = None
         self._vo_start: tuple[int, int] | None = None  # (frame id, t_ns) of the VO bootstrap
@@ -231,21 +243,25 @@ class VisualInertialOdometry(VisualOdometry):
     def _track_vio(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
         g, cfg = self.graph, self.vcfg
         t0 = time.perf_counter()
-        self._add_image(frame_id, image)
-        t0 = self.times.add("encode", t0)
         last = g.frame_ids[-1]
         s = self.states[last]
         samples = self.imu.between(last, frame_id)
         ref_ba, ref_bg = self._bias_input(s)
         bpa, bpg = self._predict_bias(samples, ref_ba, ref_bg)
-        s.bpa, s.bpg = bpa, bpg
-        if self.bias_net is not None:
-            s.ba, s.bg = bpa.copy(), bpg.copy()
         R, p, v = propagate(g.R[-1].numpy(), g.t[-1].numpy(), s.v, samples, bpa, bpg,
                             self.params)
         g.add_frame(frame_id, t_ns, torch.as_tensor(R), torch.as_tensor(p))
+        if self._skip(frame_id, t_ns):
+            self.times.add("propagate", t0)
+            return
+        s.bpa, s.bpg = bpa, bpg
+        if self.bias_net is not None:
+            s.ba, s.bg = bpa.copy(), bpg.copy()
         self.states[frame_id] = KeyframeState(v, bpa.copy(), bpg.copy(), bpa.copy(),
                                               bpg.copy())
+        t0 = self.times.add("propagate", t0)
+        self._add_image(frame_id, image)
+        t0 = self.times.add("encode", t0)
         uv = self.frontend.select_patches(frame_id, self.cfg.patches_per_frame, self.gen)
         d = torch.full((uv.shape[0],), self._recent_inv_depth(), dtype=torch.float64)
         g.add_patches(frame_id, uv.double(), d)
@@ -269,6 +285,24 @@ class VisualInertialOdometry(VisualOdometry):
         self._keep_learning_images()
         self.times.add("bookkeeping", t0)
         self.times.frames += 1
+
+    def _skip(self, frame_id: int, t_ns: int) -> bool:
+        """Leave out the newest frame (just added to the graph at its IMU prediction) when the
+        newest keyframe's patches barely move into it (``VioConfig.skip_flow_frac``)."""
+        cfg, g = self.vcfg, self.graph
+        # ids count frames: at most max_skipped_run since the newest keyframe (after standing
+        # still the newest keyframe is old, and a long IMU-only prediction drifts)
+        if cfg.skip_flow_frac <= 0 or frame_id - g.frame_ids[-2] > cfg.max_skipped_run:
+            return False
+        n = len(g)
+        if g.mean_flow(n - 2, n - 1, self.K, self.T_bc) >= cfg.skip_flow_frac * self.size[0]:
+            return False
+        self.history.set_relative(frame_id, t_ns, g.frame_ids[-2], g.R[-2], g.t[-2], g.R[-1],
+                                  g.t[-1])
+        g.remove_frame(frame_id)
+        self.skipped.append(int(frame_id))
+        self.times.frames += 1
+        return True
 
     def _bias_input(self, newest: KeyframeState) -> tuple[np.ndarray, np.ndarray]:
         """The previous VIBA bias the GRU starts from (learned mode): the mean over the window
