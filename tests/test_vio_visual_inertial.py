@@ -13,9 +13,10 @@ from helpers import EUROC_V101_STATIC, require
 from avio.data import open_sequence
 from avio.data.synthetic import generate_sequence
 from avio.data.types import ImuSamples
-from avio.errors import ConfigError, DataError
+from avio.errors import ConfigError, DataError, ImageError
 from avio.eval.odometry import evaluate_run
 from avio.frontend.oracle import OracleFrontend
+from avio.imu.preintegration import merge_samples
 from avio.vio.imu_buffer import ImuBuffer
 from avio.vio.run import make_frontend, run_visual_inertial
 from avio.vio.visual_inertial import VioConfig
@@ -139,6 +140,37 @@ def test_frames_that_barely_moved_are_skipped_and_still_get_poses(room: Path) ->
     assert vio.skipped and max(len(r) for r in runs) == 2
 
 
+@pytest.mark.slow
+def test_skipped_frames_are_never_read_and_a_broken_frame_is_left_out(room: Path) -> None:
+    """The run reads only the images it tracks; an image that breaks after opening drops its
+    frame and hands its IMU on, and tracking goes on metric."""
+
+    def run(broken: int | None) -> tuple[dict, dict, list[int]]:
+        with open_sequence(room, start=40, stop=110) as seq:
+            reads: list[int] = []
+            image = seq.image
+
+            def read(i: int) -> np.ndarray:
+                reads.append(i)
+                if i == broken:
+                    raise ImageError(seq.path / f"{i}.png", "corrupt PNG data")
+                return image(i)
+
+            seq.image = read  # type: ignore[method-assign]
+            result = run_visual_inertial(seq, OracleFrontend(seq), VioConfig(), progress=False)
+            return result, evaluate_run(result, seq), reads
+
+    clean, _, reads = run(None)
+    assert clean["skipped_frames"] > 0 and len(reads) == len(set(reads))
+    assert len(reads) == clean["frames"] - clean["skipped_frames"] == 70 - clean["skipped_frames"]
+    after = [i for i in reads if i > clean["init"]["frame"] + 3]
+    k = after[len(after) // 2]  # a frame tracked after the initialisation
+    out, ev, reads = run(k)
+    assert out["frames"] == 69 and len(out["t_ns"]) == 69
+    assert len(reads) == 69 - out["skipped_frames"] + 1 and k in reads
+    assert np.isfinite(out["p_wb"]).all() and ev["ate_se3"]["rmse"] < 0.05
+
+
 def test_config_is_validated() -> None:
     with pytest.raises(ConfigError, match="backend"):
         VioConfig(backend="ceres")
@@ -173,6 +205,12 @@ def test_imu_buffer_merges_raw_intervals_once() -> None:
     assert np.all(np.diff(merged.t_ns) > 0)  # the shared boundary samples appear once
     assert len(merged) == 31
     assert np.array_equal(buf.between(1, 3).t_ns, merged.t_ns[10:])
+    buf.discard(3)  # an unreadable frame: its samples come again with the next one
+    with pytest.raises(DataError, match="newest"):
+        buf.discard(1)
+    buf.add(4, merge_samples(_samples(0.10, 0.15), _samples(0.15, 0.20)))
+    assert np.array_equal(buf.between(0, 4).t_ns[:31], merged.t_ns)
+    assert buf.between(0, 4).t_ns[-1] == int(0.20e9) and 3 not in buf
     buf.prune_before(2)
     with pytest.raises(DataError):
         buf.between(0, 3)

@@ -446,6 +446,15 @@ class Sequence:
         i %= n
         return self._make_frame(i, self._source.read_image(int(self._raw[i])))
 
+    def image(self, i: int) -> np.ndarray:
+        """The undistorted image of frame ``i`` alone (0-based): no depth, no IMU. What a tracker
+        reads once it knows it needs the frame."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"frame {i} out of range for a sequence of {n} frames")
+        k = int(self._raw[i % n])
+        return self._undistort.image(self._source.read_image(k), self._source.image_name(k))
+
     def __iter__(self) -> Iterator[Frame]:
         for i, raw in enumerate(self._source.iter_images(self._raw)):
             yield self._make_frame(i, raw)

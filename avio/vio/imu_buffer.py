@@ -33,6 +33,14 @@ class ImuBuffer:
             raise DataError("<imu>", f"frame {frame_id} brings no IMU sample")
         self._by_frame[int(frame_id)] = samples
 
+    def discard(self, frame_id: int) -> None:
+        """Forget the newest frame's interval, as if it had never been added (its image could
+        not be read; the caller hands its samples on with the next frame)."""
+        if not self._by_frame or int(frame_id) != max(self._by_frame):
+            raise DataError("<imu>", f"frame {frame_id} is not the newest frame")
+        del self._by_frame[int(frame_id)]
+        self._cache = {k: v for k, v in self._cache.items() if k[1] != int(frame_id)}
+
     def between(self, a: int, b: int) -> ImuSamples:
         """Raw samples from frame ``a`` to frame ``b`` (a < b), boundary samples included once."""
         key = (int(a), int(b))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 from tqdm import tqdm
@@ -73,26 +74,24 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
                 tracker.learning.start(switches[i])
             else:
                 tracker.learning.stop()
+        imu = seq.imu_for_frame(i)
+        if pending is not None:
+            imu = merge_samples(pending, imu)
         try:
-            frame = seq.frame(i)
+            if with_imu:  # the tracker reads the image only if it tracks the frame
+                tracker.track(i, int(seq.frame_times_ns[i]), partial(seq.image, i), imu)
+            else:
+                tracker.track(i, int(seq.frame_times_ns[i]), seq.image(i))
         except ImageError as exc:  # broken after opening (e.g. in a bag): skip, keep its IMU
             if i == 0 or skipped >= MAX_SKIPPED_RUN:
                 raise
             log.warning("warning: %s; frame skipped", exc)
-            imu = seq.imu_for_frame(i)
-            pending = imu if pending is None else merge_samples(pending, imu)
-            skipped += 1
+            pending, skipped = imu, skipped + 1
             continue
-        imu = frame.imu if pending is None else merge_samples(pending, frame.imu)
         pending, skipped = None, 0
         tracked += 1
-        if with_imu:
-            tracker.track(i, int(frame.t_ns), frame.image, imu)
-            if progress and i % 20 == 0:
-                bar.set_postfix_str("init " + (tracker.init["kind"] if tracker.init
-                                               else "pending"))
-        else:
-            tracker.track(i, int(frame.t_ns), frame.image)
+        if with_imu and progress and i % 20 == 0:
+            bar.set_postfix_str("init " + (tracker.init["kind"] if tracker.init else "pending"))
     wall = time.perf_counter() - t_start
     t_ns, p, R = tracker.trajectory()
     out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": tracked, "wall_s": wall,

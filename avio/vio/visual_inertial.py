@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -41,7 +42,7 @@ from avio.backend.problem import SolveConfig
 from avio.backend.torch_ba import TorchWindow, window_gauss_newton
 from avio.backend.window import ImuConfig, MarginalPrior, Window
 from avio.data.types import ImuNoise, ImuSamples
-from avio.errors import AvioError, ConfigError
+from avio.errors import AvioError, ConfigError, ImageError
 from avio.frontend.edges import Frontend
 from avio.geometry.projection import reproject
 from avio.imu.propagation import propagate
@@ -59,6 +60,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BACKENDS = ("gtsam", "torch")
+
+
+def _read(image: np.ndarray | Callable[[], np.ndarray]) -> np.ndarray:
+    """The image itself, or what its reader returns (a tracker reads only frames it tracks)."""
+    return image() if callable(image) else image
 BIAS_MODELS = ("learned", "random-walk")
 
 
@@ -222,11 +228,19 @@ class VisualInertialOdometry(VisualOdometry):
         self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     # ----------------------------------------------------------------------------- tracking
-    def track(self, frame_id: int, t_ns: int, image: np.ndarray,
+    def track(self, frame_id: int, t_ns: int, image: np.ndarray | Callable[[], np.ndarray],
               imu: ImuSamples | None = None) -> None:
-        """Process one undistorted grey frame with the IMU samples since the previous frame."""
+        """Process one undistorted grey frame with the IMU samples since the previous frame.
+
+        ``image`` may be a function that reads it: it is called only if the frame is tracked
+        (a frame that barely moved is never read). If it raises ImageError, the tracker is left
+        as before the call and the caller hands the IMU on with the next frame."""
         if imu is None:
             raise ConfigError("visual-inertial tracking needs the IMU of every frame")
+        if not self.vio_ready:
+            t0 = time.perf_counter()
+            image = _read(image)
+            self.times.add("read", t0)
         self.imu.add(frame_id, imu)
         if self._first_t_ns is None:
             self._first_t_ns, self._first_id = int(t_ns), int(frame_id)
@@ -240,7 +254,8 @@ class VisualInertialOdometry(VisualOdometry):
         else:  # the alignment looks back up to init_max_window_s
             self.imu.prune_older_than(int(t_ns) - int((self.vcfg.init_max_window_s + 1) * 1e9))
 
-    def _track_vio(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
+    def _track_vio(self, frame_id: int, t_ns: int,
+                   image: np.ndarray | Callable[[], np.ndarray]) -> None:
         g, cfg = self.graph, self.vcfg
         t0 = time.perf_counter()
         last = g.frame_ids[-1]
@@ -254,6 +269,14 @@ class VisualInertialOdometry(VisualOdometry):
         if self._skip(frame_id, t_ns):
             self.times.add("propagate", t0)
             return
+        t0 = self.times.add("propagate", t0)
+        try:
+            image = _read(image)
+        except ImageError:
+            g.remove_frame(frame_id)
+            self.imu.discard(frame_id)
+            raise
+        t0 = self.times.add("read", t0)
         s.bpa, s.bpg = bpa, bpg
         if self.bias_net is not None:
             s.ba, s.bg = bpa.copy(), bpg.copy()
