@@ -182,6 +182,45 @@ def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
         LearningConfig(visual_params="trunk")
 
 
+def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
+        plane: Path) -> None:
+    """The anchor is a frozen copy of the predictor learning began with: zero drift before any
+    step, a positive one with a gradient into the predictor after the weights moved; steps on
+    the anchor term alone bring the confidences back towards the anchor's."""
+    assert OnlineLearner(None, BiasNet()).anchor is None
+    with pytest.raises(ConfigError, match="confidence_anchor"):
+        LearningConfig(confidence_anchor=-1.0)
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    learner = OnlineLearner(net.update, None, config=LearningConfig(confidence_anchor=1.0))
+    assert learner.anchor is not None and learner.anchor is not net.update
+    assert not any(p.requires_grad for p in learner.anchor.parameters())
+    fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
+    for i in range(2):
+        fe.add_frame(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
+    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
+    init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
+
+    def drift() -> torch.Tensor:
+        _, _, conf = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+        return fe.confidence_drift(patches, pr["ep"], pr["ed"], init, conf, learner.anchor)
+
+    assert float(drift()) < 1e-12
+    with torch.no_grad():
+        for p in net.update.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    moved = drift()
+    assert float(moved) > 1e-6 and moved.requires_grad
+    opt = torch.optim.Adam(net.update.parameters(), lr=1e-3)
+    for _ in range(20):
+        opt.zero_grad()
+        loss = drift()
+        loss.backward()
+        opt.step()
+    assert all(p.grad is None for p in net.fnet.parameters())
+    assert float(drift()) < 0.5 * float(moved)
+
+
 def test_bilinear_sampling_interpolates_and_flags_outside() -> None:
     img = torch.arange(12, dtype=torch.float32).reshape(1, 3, 4)  # value = 4 v + u
     uv = torch.tensor([[1.5, 0.5], [3.0, 2.0], [-0.1, 1.0], [1.0, 2.5]], dtype=torch.float64,

@@ -331,6 +331,23 @@ class LearnedFrontend:
         return self._predict_with_grad(patches, edge_patch, edge_dst,
                                        init_uv + offsets.to(init_uv.dtype))[0]
 
+    def confidence_drift(self, patches: PatchSet, edge_patch: torch.Tensor,
+                         edge_dst: torch.Tensor, init_uv: torch.Tensor, conf: torch.Tensor,
+                         anchor: torch.nn.Module) -> torch.Tensor:
+        """Mean squared difference between ``conf`` (E,2, with gradients) and the confidences
+        that ``anchor`` (a frozen copy of the correspondence predictor, e.g. as learning began)
+        gives the same edges: a learning-without-forgetting anchor on the solver's weights."""
+        pf, dst, rank = self._slots(patches, edge_dst)
+        s = self._scale()
+        with torch.no_grad():
+            feats = self.store.features()
+            gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
+            corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, init_uv.float() * s)
+            frames = self.net.edge_frames(pf, edge_patch, dst, rank)
+            _, conf0 = anchor.refine(anchor.embed(corr, ctx[edge_patch]), edge_patch,
+                                     *frames)
+        return ((conf - conf0.clamp(CONF_EPS, 1 - CONF_EPS).to(conf.dtype)) ** 2).mean()
+
     def _predict_with_grad(self, patches: PatchSet, edge_patch: torch.Tensor,
                            edge_dst: torch.Tensor, start_uv: torch.Tensor
                            ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -69,6 +69,11 @@ class LearningConfig:
     # "delta_head" (the last flow layer only: the confidences, which the solver's weights come
     # from, stay exactly the pre-trained ones)
     visual_params: str = "all"
+    # Confidence anchor (not in the paper; 0 = off): this weight times the mean squared change
+    # of the predictor's confidences against the weights learning began with, on the same
+    # edges. The solver's weights come from the confidences, and the match loss does not
+    # score them (docs/online_learning.md, "Confidence anchor").
+    confidence_anchor: float = 0.0
     max_grad_norm: float = 1.0  # gradient clipping of each step
     explode_factor: float = 20.0  # a loss above this x the running median is skipped
     rollback_after: int = 5  # consecutive bad steps before the weights roll back
@@ -89,9 +94,9 @@ class LearningConfig:
             raise ConfigError(f"visual_loss must be one of {VISUAL_LOSSES}, got "
                               f"{self.visual_loss!r}")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
-                not self.start_jitter_px >= 0:
-            raise ConfigError("photometric_radius, image_blur_sigma and start_jitter_px must be "
-                              ">= 0")
+                not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0:
+            raise ConfigError("photometric_radius, image_blur_sigma, start_jitter_px and "
+                              "confidence_anchor must be >= 0")
 
 
 # The paper's schedule, and one that learns within a few CPU epochs (docs/online_learning.md).
@@ -259,6 +264,9 @@ class OnlineLearner:
                                          self.cfg.visual_lr, self.cfg, self.stats))
         self.imu = (None if bias_net is None else
                     _GuardedOptimizer("imu", bias_net, self.cfg.imu_lr, self.cfg, self.stats))
+        # the predictor as this learner got it, frozen: what the confidence anchor holds to
+        self.anchor = (None if predictor is None or self.cfg.confidence_anchor <= 0 else
+                       copy.deepcopy(predictor).requires_grad_(False))
         self.modules: set[str] = set()
         self.modules_ever: set[str] = set()  # every module started at some point
         self.images: dict[int, torch.Tensor] = {}
@@ -316,12 +324,13 @@ class OnlineLearner:
                         patch_frame: torch.Tensor, edge_patch: torch.Tensor,
                         edge_dst: torch.Tensor, intrinsics: torch.Tensor, T_bc: torch.Tensor,
                         target_uv: torch.Tensor | None = None,
-                        jittered_uv: torch.Tensor | None = None) -> float | None:
+                        jittered_uv: torch.Tensor | None = None,
+                        confidence_drift: torch.Tensor | None = None) -> float | None:
         """The visual loss of the differentiable window solution (frames in window order,
         ``patch_frame`` / ``edge_dst`` local) and / or of the predicted ``target_uv`` (E,2),
         as ``visual_loss`` says, plus the match loss of ``jittered_uv`` (E,2: the same edges
-        predicted from jittered starts, see ``start_jitter_px``); accumulates its gradient,
-        steps when due."""
+        predicted from jittered starts, see ``start_jitter_px``) and ``confidence_anchor``
+        times ``confidence_drift``; accumulates its gradient, steps when due."""
         if not self.learns("visual") or any(f not in self.images for f in frame_ids):
             return None
         images = torch.stack([self.images[f] for f in frame_ids])
@@ -341,6 +350,8 @@ class OnlineLearner:
         terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
         if not terms:
             return None
+        if confidence_drift is not None and self.anchor is not None:
+            terms.append(self.cfg.confidence_anchor * confidence_drift)
         return self.visual.learn(sum(terms), self.cfg.visual_every, self.stats.visual_losses)
 
     def predict_bias(self, acc: torch.Tensor, gyro: torch.Tensor, mask: torch.Tensor,

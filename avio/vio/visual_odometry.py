@@ -161,6 +161,7 @@ class VisualOdometry:
         self._grad_match: tuple[torch.Tensor, torch.Tensor] | None = None
         # the same edges predicted from jittered starts (LearningConfig.start_jitter_px)
         self._jittered: torch.Tensor | None = None
+        self._conf_drift: torch.Tensor | None = None  # the confidence anchor's term
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -283,7 +284,8 @@ class VisualOdometry:
             t0 = self.times.add("solver", t0)
             self.learning.visual_feedback(g.frame_ids, R, t, d, g.patch_uv,
                                           g.patch_local_frame(), edges.patch, edges.dst_local,
-                                          self.K, self.T_bc, target, self._jittered)
+                                          self.K, self.T_bc, target, self._jittered,
+                                          self._conf_drift)
             t0 = self.times.add("learning", t0)
             R, t, d = R.detach(), t.detach(), d.detach()
         ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
@@ -299,7 +301,7 @@ class VisualOdometry:
         """Edges of the window, the front end's prediction on them and the solver weights
         (confidence ** power, Huber-reweighted); None without edges."""
         g, cfg = self.graph, self.cfg
-        self._grad_match = self._jittered = None
+        self._grad_match = self._jittered = self._conf_drift = None
         t0 = time.perf_counter()
         edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
         t0 = self.times.add("edges", t0)
@@ -312,6 +314,10 @@ class VisualOdometry:
             offsets = self.learning.start_offsets(len(edges))
             self._jittered = None if offsets is None else self.frontend.predict_jittered(
                 patches, edges.patch, edges.dst_id, edges.init_uv, offsets).double()
+            if self.learning.anchor is not None:
+                self._conf_drift = self.frontend.confidence_drift(
+                    patches, edges.patch, edges.dst_id, edges.init_uv, conf,
+                    self.learning.anchor)
         else:
             pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         self.times.add("frontend", t0)
