@@ -136,9 +136,13 @@ def _to_dataclass(data: Mapping[str, Any], cls: type[T], path: str, base: Any) -
             hint = (f"did you mean '{close[0]}'?" if close
                     else f"known keys: {', '.join(fields)}")
             raise _InvalidError(_join(path, key), f"unknown key; {hint}")
+    # a class may name what a nested section given as null by default is merged onto
+    section_base = getattr(cls, "config_section_base", None)
     for name, f in fields.items():  # the values given first, then what is missing
         if name in data:
             sub_base = getattr(base, name) if base is not None else _default(f)
+            if sub_base is None and callable(section_base):
+                sub_base = section_base(name, data)
             kwargs[name] = _convert(data[name], hints.get(name, Any), _join(path, name),
                                     sub_base)
     for name, f in fields.items():

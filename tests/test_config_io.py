@@ -26,7 +26,9 @@ from avio.config_io import (
     write_config_yaml,
 )
 from avio.errors import ConfigError
+from avio.eval.adaptation import AdaptConfig
 from avio.learning.edge_problem import Perturbation, TrainSettings
+from avio.learning.online import learning_preset
 from avio.learning.pretrain import PretrainConfig
 from avio.vio.visual_odometry import VoConfig
 
@@ -111,6 +113,20 @@ def test_defaults_fill_what_the_file_leaves_out(tmp_path: Path) -> None:
     empty = tmp_path / "empty.yaml"
     empty.write_text("# nothing\n")
     assert load_config(empty, Inner) == Inner()
+
+
+def test_a_learning_section_overrides_its_preset_key_by_key(tmp_path: Path) -> None:
+    """adapt.py's ``learning:`` section is merged onto the schedule of the preset it names."""
+    path = tmp_path / "a.yaml"
+    path.write_text("learning:\n  confidence_anchor: 10.0\n")
+    got = load_config(path, AdaptConfig).schedule
+    assert got == dataclasses.replace(learning_preset("cpu"), confidence_anchor=10.0)
+    paper = load_config(path, AdaptConfig, {"preset": "paper"}).schedule
+    assert paper == dataclasses.replace(learning_preset("paper"), confidence_anchor=10.0)
+    assert load_config(None, AdaptConfig).schedule == learning_preset("cpu")
+    path.write_text("preset: gpu\nlearning:\n  visual_lr: 1.0e-3\n")
+    with pytest.raises(ConfigError, match="unknown learning preset 'gpu'"):
+        load_config(path, AdaptConfig)
 
 
 def test_overrides_win_over_the_file(tmp_path: Path) -> None:

@@ -16,8 +16,10 @@ import io
 import json
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,6 +81,17 @@ class AdaptConfig:
         if self.mode == "vo" and "imu" in self.modules:
             raise ConfigError("visual-only adaptation (mode vo) learns the visual module only")
         learning_preset(self.preset)
+
+    @staticmethod
+    def config_section_base(name: str, data: Mapping[str, Any]) -> LearningConfig | None:
+        """What a config file's ``learning:`` section overrides key by key: the schedule of the
+        ``preset`` it names (cpu by default). Used by ``avio.config_io``."""
+        if name != "learning":
+            return None
+        try:
+            return learning_preset(str(data.get("preset", "cpu")))
+        except ConfigError:
+            return None  # the preset's own check reports it
 
     @property
     def schedule(self) -> LearningConfig:
