@@ -1,0 +1,51 @@
+# Reproduces the real-time rows: run_sequence.py --config configs/run/realtime.yaml (the default with up to two barely-moved frames skipped in a row; docs/speed.md, sixth round)
+tracking:
+  window: 10
+  fixed_frames: 2
+  patches_per_frame: 48
+  updates: 1
+  ba_iters: 2
+  init_frames: 6
+  init_updates: 8
+  init_motion_frac: 0.003
+  keyframe_flow_frac: 0.02
+  max_keyframe_gap: 3
+  motion_damping: 0.5
+  damping: 0.0001
+  edge_margin_px: 8.0
+  confidence_power: null
+  robust: true
+  robust_min_frac: 0.004
+  robust_mad_factor: 3.0
+  min_inv_depth: 0.001
+  max_inv_depth: 50.0
+  seed: 0
+backend: gtsam
+imu_bias: learned
+ba_iters: 2
+init_ba_iters: 6
+damping: 0.0001
+init_window_s: 1.5
+init_retry_s: 0.25
+init_max_window_s: 3.0
+init_min_scale: 0.001
+init_max_gravity_error: 0.1
+init_max_residual: 0.1
+init_max_scale_std: 0.2
+static_window_s: 1.0
+still_window_s: 0.5
+still_flow_px: 1.0
+zero_velocity_sigma: 0.01
+first_rot_sigma: 0.001
+first_trans_sigma: 0.001
+first_vel_sigma: 0.1
+window_prior: marginal
+min_edges: 40
+max_median_residual_frac: 0.05
+max_speed: 20.0
+bias_prior_sigma_acc: 0.1
+bias_prior_sigma_gyro: 0.01
+bias_input: window_mean
+bias_chain: true
+skip_flow_frac: 0.02
+max_skipped_run: 2
