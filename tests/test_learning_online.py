@@ -134,7 +134,7 @@ def test_start_jitter_replay_offsets_and_gradients(plane: Path) -> None:
         fe.add_frame(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
     patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
     init = pr["uv"] + torch.tensor([2.0, -1.0], dtype=torch.float64)
-    _, target, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    _, target, _, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
     same = fe.predict_jittered(patches, pr["ep"], pr["ed"], init, torch.zeros_like(init))
     torch.testing.assert_close(same, target, rtol=0, atol=1e-4)
     moved = fe.predict_jittered(patches, pr["ep"], pr["ed"], init,
@@ -166,7 +166,8 @@ def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
     patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
     init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
     before = fe.predict(patches, pr["ep"], pr["ed"], init)
-    _, target, conf = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    _, target, conf, no_anchor = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    assert no_anchor is None
     assert target.requires_grad and not conf.requires_grad
     w = lambda: {k: v.clone() for k, v in net.update.state_dict().items()}  # noqa: E731
     w0 = w()
@@ -202,8 +203,9 @@ def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
     init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
 
     def drift() -> torch.Tensor:
-        _, _, conf = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
-        return fe.confidence_drift(patches, pr["ep"], pr["ed"], init, conf, learner.anchor)
+        _, _, conf, anchor_conf = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init,
+                                                            learner.anchor)
+        return learner.confidence_drift(conf, anchor_conf)
 
     assert float(drift()) < 1e-12
     with torch.no_grad():

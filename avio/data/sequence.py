@@ -438,21 +438,22 @@ class Sequence:
             extras={"source_index": k, "source": name},
         )
 
-    def frame(self, i: int) -> Frame:
-        """Frame ``i`` (0-based within this sequence; negative counts from the end)."""
+    def _index(self, i: int) -> int:
+        """``i`` as a 0-based frame index (negative counts from the end), or IndexError."""
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for a sequence of {n} frames")
-        i %= n
+        return i % n
+
+    def frame(self, i: int) -> Frame:
+        """Frame ``i`` (0-based within this sequence; negative counts from the end)."""
+        i = self._index(i)
         return self._make_frame(i, self._source.read_image(int(self._raw[i])))
 
     def image(self, i: int) -> np.ndarray:
-        """The undistorted image of frame ``i`` alone (0-based): no depth, no IMU. What a tracker
-        reads once it knows it needs the frame."""
-        n = len(self)
-        if not -n <= i < n:
-            raise IndexError(f"frame {i} out of range for a sequence of {n} frames")
-        k = int(self._raw[i % n])
+        """The undistorted image of frame ``i`` alone (as :meth:`frame`): no depth, no IMU. What
+        a tracker reads once it knows it needs the frame."""
+        k = int(self._raw[self._index(i)])
         return self._undistort.image(self._source.read_image(k), self._source.image_name(k))
 
     def __iter__(self) -> Iterator[Frame]:

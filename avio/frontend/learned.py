@@ -310,18 +310,25 @@ class LearnedFrontend:
                        conf.to(init_uv.dtype))
 
     def predict_differentiable(self, patches: PatchSet, edge_patch: torch.Tensor,
-                               edge_dst: torch.Tensor, init_uv: torch.Tensor
-                               ) -> tuple[EdgeSet, torch.Tensor, torch.Tensor]:
+                               edge_dst: torch.Tensor, init_uv: torch.Tensor,
+                               anchor: torch.nn.Module | None = None
+                               ) -> tuple[EdgeSet, torch.Tensor, torch.Tensor,
+                                          torch.Tensor | None]:
         """One prediction of every edge whose targets (E,2, full-resolution px) and confidences
         (E,2) carry gradients into the correspondence predictor (online learning; the frozen
-        encoder's features are constants). Returns the detached EdgeSet too. The edge cache is
-        dropped: the predictor's weights are about to change."""
+        encoder's features are constants). Returns the detached EdgeSet too, and with
+        ``anchor`` (a frozen copy of the correspondence predictor) its confidences (E,2) on the
+        same edges, else None. The edge cache is dropped: the predictor's weights are about to
+        change."""
         self.edge_cache = EdgeCache()
-        target, conf = self._predict_with_grad(patches, edge_patch, edge_dst, init_uv)
+        target, conf, anchor_conf = self._predict_with_grad(patches, edge_patch, edge_dst,
+                                                            init_uv, anchor)
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
+        if anchor_conf is not None:
+            anchor_conf = anchor_conf.clamp(CONF_EPS, 1 - CONF_EPS)
         edges = EdgeSet(patches, edge_patch, edge_dst, init_uv,
                         target.detach().to(init_uv.dtype), conf.detach().to(init_uv.dtype))
-        return edges, target, conf
+        return edges, target, conf, anchor_conf
 
     def predict_jittered(self, patches: PatchSet, edge_patch: torch.Tensor,
                          edge_dst: torch.Tensor, init_uv: torch.Tensor, offsets: torch.Tensor
@@ -331,34 +338,24 @@ class LearnedFrontend:
         return self._predict_with_grad(patches, edge_patch, edge_dst,
                                        init_uv + offsets.to(init_uv.dtype))[0]
 
-    def confidence_drift(self, patches: PatchSet, edge_patch: torch.Tensor,
-                         edge_dst: torch.Tensor, init_uv: torch.Tensor, conf: torch.Tensor,
-                         anchor: torch.nn.Module) -> torch.Tensor:
-        """Mean squared difference between ``conf`` (E,2, with gradients) and the confidences
-        that ``anchor`` (a frozen copy of the correspondence predictor, e.g. as learning began)
-        gives the same edges: a learning-without-forgetting anchor on the solver's weights."""
-        pf, dst, rank = self._slots(patches, edge_dst)
-        s = self._scale()
-        with torch.no_grad():
-            feats = self.store.features()
-            gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
-            corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, init_uv.float() * s)
-            frames = self.net.edge_frames(pf, edge_patch, dst, rank)
-            _, conf0 = anchor.refine(anchor.embed(corr, ctx[edge_patch]), edge_patch,
-                                     *frames)
-        return ((conf - conf0.clamp(CONF_EPS, 1 - CONF_EPS).to(conf.dtype)) ** 2).mean()
-
     def _predict_with_grad(self, patches: PatchSet, edge_patch: torch.Tensor,
-                           edge_dst: torch.Tensor, start_uv: torch.Tensor
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
+                           edge_dst: torch.Tensor, start_uv: torch.Tensor,
+                           anchor: torch.nn.Module | None = None
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One network call from ``start_uv`` (full-resolution px) with gradients into the
-        predictor: targets (E,2, full-resolution px) and unclamped confidences (E,2)."""
+        predictor: targets (E,2, full-resolution px) and unclamped confidences (E,2); and the
+        unclamped confidences of ``anchor`` on the same correlation (None without it)."""
         pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
-        with torch.no_grad():
+        coords = start_uv.float() * s
+        with torch.no_grad():  # nothing before the predictor learns: computed once, no graph
             feats = self.store.features()
             gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
-        coords = start_uv.float() * s
+            corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, coords)
+            anchor_conf = None if anchor is None else anchor.refine(
+                anchor.embed(corr, ctx[edge_patch]), edge_patch,
+                *self.net.edge_frames(pf, edge_patch, dst, rank))[1]
         with torch.enable_grad():
-            delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst, coords, rank)
-        return (coords + delta) / s, conf
+            delta, conf = self.net.refine_edges(self.net.update.embed(corr, ctx[edge_patch]),
+                                                pf, edge_patch, dst, rank)
+        return (coords + delta) / s, conf, anchor_conf

@@ -354,6 +354,12 @@ class OnlineLearner:
             terms.append(self.cfg.confidence_anchor * confidence_drift)
         return self.visual.learn(sum(terms), self.cfg.visual_every, self.stats.visual_losses)
 
+    @staticmethod
+    def confidence_drift(conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
+        """Mean squared change of the confidences ``conf`` (E,2, with gradients) against the
+        :attr:`anchor`'s on the same edges: the term ``confidence_anchor`` weighs."""
+        return ((conf - anchor_conf.to(conf.dtype)) ** 2).mean()
+
     def predict_bias(self, acc: torch.Tensor, gyro: torch.Tensor, mask: torch.Tensor,
                      prev_ba: torch.Tensor, prev_bg: torch.Tensor
                      ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -60,12 +60,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BACKENDS = ("gtsam", "torch")
+BIAS_MODELS = ("learned", "random-walk")
 
 
 def _read(image: np.ndarray | Callable[[], np.ndarray]) -> np.ndarray:
     """The image itself, or what its reader returns (a tracker reads only frames it tracks)."""
     return image() if callable(image) else image
-BIAS_MODELS = ("learned", "random-walk")
 
 
 @dataclass(frozen=True)

@@ -309,15 +309,13 @@ class VisualOdometry:
             return None
         patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
         if self._learns_visual():
-            pred, target, conf = self.frontend.predict_differentiable(
-                patches, edges.patch, edges.dst_id, edges.init_uv)
+            pred, target, conf, anchor_conf = self.frontend.predict_differentiable(
+                patches, edges.patch, edges.dst_id, edges.init_uv, self.learning.anchor)
             offsets = self.learning.start_offsets(len(edges))
             self._jittered = None if offsets is None else self.frontend.predict_jittered(
                 patches, edges.patch, edges.dst_id, edges.init_uv, offsets).double()
-            if self.learning.anchor is not None:
-                self._conf_drift = self.frontend.confidence_drift(
-                    patches, edges.patch, edges.dst_id, edges.init_uv, conf,
-                    self.learning.anchor)
+            if anchor_conf is not None:
+                self._conf_drift = self.learning.confidence_drift(conf, anchor_conf)
         else:
             pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         self.times.add("frontend", t0)
