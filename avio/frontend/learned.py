@@ -237,7 +237,12 @@ class LearnedFrontend:
             centers = patches.uv[sel].float() * scale
             hit = self._patch_cache.get(fid)
             if hit is None or hit[0].shape != centers.shape or not torch.equal(hit[0], centers):
-                g, c = self.net.patch_features(feats, slot[sel], centers)
+                # sampled from this frame's maps alone: grid_sample over the whole store
+                # would interpolate every slot for points that read only one
+                k = int(slot[sel[0]])
+                one = FrameFeatures([lvl[k:k + 1] for lvl in feats.pyramid],
+                                    feats.context[k:k + 1])
+                g, c = self.net.patch_features(one, torch.zeros_like(sel), centers)
                 hit = self._patch_cache[fid] = (centers, g, c)
                 self.edge_cache.forget_source(self.store.slot[fid])
             if gmap is None:

@@ -7,4 +7,5 @@ PYBIND11_MODULE(_cpp, m) {
   register_bias_prior(m);
   register_reprojection(m);
   register_correlation(m);
+  register_imu(m);
 }

@@ -7,3 +7,4 @@ void register_camera(pybind11::module_& m);
 void register_bias_prior(pybind11::module_& m);
 void register_reprojection(pybind11::module_& m);
 void register_correlation(pybind11::module_& m);
+void register_imu(pybind11::module_& m);

@@ -1,0 +1,78 @@
+// Mean of GTSAM's tangent IMU preintegration over a stretch of samples (no covariance, no bias
+// Jacobians): the per-frame state prediction of the VIO loop.
+//
+// The same recursion as avio.imu.propagation._preintegrated_mean (the numpy reference) and
+// avio.imu.preintegration.preintegrate, per step k with h_k = t_{k+1} - t_k, a = acc_k - b_a,
+// w = gyro_k - b_g:
+//   a_nav = Exp(theta) a,  dp += dv h + a_nav h^2 / 2,  dv += a_nav h,
+//   theta += Jr(theta)^-1 w h,
+// and dR = Exp(theta) at the end. Taylor thresholds as the numpy code: |theta| < 1e-4 for
+// Exp, |theta|^2 < 1e-8 for Jr^-1.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <cmath>
+#include <cstdint>
+
+namespace avio {
+
+/// Rodrigues' formula with the numpy reference's series below |w| = 1e-4.
+inline Eigen::Matrix3d so3_exp(const Eigen::Vector3d& w) {
+  const double th2 = w.squaredNorm();
+  const double th = std::sqrt(th2);
+  double a, b;
+  if (th < 1e-4) {
+    a = 1.0 - th2 / 6.0;
+    b = 0.5 - th2 / 24.0;
+  } else {
+    a = std::sin(th) / th;
+    b = (1.0 - std::cos(th)) / th2;
+  }
+  Eigen::Matrix3d W;
+  W << 0.0, -w.z(), w.y(), w.z(), 0.0, -w.x(), -w.y(), w.x(), 0.0;
+  return Eigen::Matrix3d::Identity() + a * W + b * (W * W);
+}
+
+/// Jr(theta)^-1 w.
+inline Eigen::Vector3d so3_jr_inv_apply(const Eigen::Vector3d& theta, const Eigen::Vector3d& w) {
+  const double th2 = theta.squaredNorm();
+  double c;
+  if (th2 < 1e-8) {
+    c = 1.0 / 12 + th2 / 720 + th2 * th2 / 30240;
+  } else {
+    const double th = std::sqrt(th2);
+    c = 1 / th2 - (1 + std::cos(th)) / (2 * th * std::sin(th));
+  }
+  const Eigen::Vector3d cr = theta.cross(w);
+  return w + 0.5 * cr + c * theta.cross(cr);
+}
+
+/// Preintegrated (dR, dp, dv) and the total time T of `steps` steps; `t_ns` holds steps + 1
+/// stamps, `acc` and `gyro` steps rows of 3 (row-major), step k holding sample k.
+struct ImuMean {
+  Eigen::Matrix3d dR;
+  Eigen::Vector3d dp, dv;
+  double T;
+};
+
+inline ImuMean imu_preintegrated_mean(const int64_t* t_ns, const double* acc, const double* gyro,
+                                      int64_t steps, const Eigen::Vector3d& ba,
+                                      const Eigen::Vector3d& bg) {
+  Eigen::Vector3d theta = Eigen::Vector3d::Zero();
+  ImuMean m{Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), 0.0};
+  for (int64_t k = 0; k < steps; ++k) {
+    const double h = static_cast<double>(t_ns[k + 1] - t_ns[k]) * 1e-9;
+    const Eigen::Vector3d a = Eigen::Map<const Eigen::Vector3d>(acc + 3 * k) - ba;
+    const Eigen::Vector3d w = Eigen::Map<const Eigen::Vector3d>(gyro + 3 * k) - bg;
+    const Eigen::Vector3d a_nav = so3_exp(theta) * a;
+    m.dp += m.dv * h + 0.5 * a_nav * h * h;
+    m.dv += a_nav * h;
+    theta += so3_jr_inv_apply(theta, w) * h;
+    m.T += h;
+  }
+  m.dR = so3_exp(theta);
+  return m;
+}
+
+}  // namespace avio
