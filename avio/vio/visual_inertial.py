@@ -128,10 +128,12 @@ class VioConfig:
     # at the IMU-predicted pose) is not tracked: no encoder, front end or solve. Its pose is
     # that prediction, kept relative to the newest keyframe (so it follows that keyframe's later
     # corrections); its IMU joins the next frame's interval. At most max_skipped_run frames
-    # since the newest keyframe (1: the window sees at least every other frame; frame ids
-    # count frames). 0 tracks every frame.
+    # since the newest keyframe (2: the window sees at least every third frame; frame ids
+    # count frames). 0 tracks every frame. Two rather than one (configs/run/accurate.yaml):
+    # ~15 % faster; on the held-out synthetic rows as accurate or better (geometric mean of
+    # the ATE ratios 0.91), on MH_01 15 % worse (docs/speed.md, seventh round).
     skip_flow_frac: float = 0.02
-    max_skipped_run: int = 1
+    max_skipped_run: int = 2
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -315,7 +317,12 @@ class VisualInertialOdometry(VisualOdometry):
         cfg, g = self.vcfg, self.graph
         # ids count frames: at most max_skipped_run since the newest keyframe (after standing
         # still the newest keyframe is old, and a long IMU-only prediction drifts)
-        if cfg.skip_flow_frac <= 0 or frame_id - g.frame_ids[-2] > cfg.max_skipped_run:
+        run = cfg.max_skipped_run
+        if self.states[g.frame_ids[-2]].still:
+            # at rest the zero-velocity priors of tracked frames hold the position: at least
+            # every other frame keeps one (two skips in a row drifted 2.6 cm in 4.7 s of V1_01)
+            run = min(run, 1)
+        if cfg.skip_flow_frac <= 0 or frame_id - g.frame_ids[-2] > run:
             return False
         n = len(g)
         if g.mean_flow(n - 2, n - 1, self.K, self.T_bc) >= cfg.skip_flow_frac * self.size[0]:

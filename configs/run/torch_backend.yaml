@@ -48,4 +48,4 @@ bias_prior_sigma_gyro: 0.01
 bias_input: window_mean
 bias_chain: true
 skip_flow_frac: 0.02
-max_skipped_run: 1
+max_skipped_run: 2

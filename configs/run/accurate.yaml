@@ -1,4 +1,4 @@
-# Reproduces the real-time rows: run_sequence.py --config configs/run/realtime.yaml (the default with up to two barely-moved frames skipped in a row; docs/speed.md, sixth round)
+# The previous default, one barely-moved frame skipped at most in a row: more accurate on the real MH_01 excerpt (SE(3) median 0.0096 against 0.0110 m over five seeds), ~15 % slower (docs/speed.md, seventh round). run_sequence.py --config configs/run/accurate.yaml
 tracking:
   window: 10
   fixed_frames: 2
@@ -48,4 +48,4 @@ bias_prior_sigma_gyro: 0.01
 bias_input: window_mean
 bias_chain: true
 skip_flow_frac: 0.02
-max_skipped_run: 2
+max_skipped_run: 1
