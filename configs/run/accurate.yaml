@@ -1,4 +1,4 @@
-# The previous default, one barely-moved frame skipped at most in a row: more accurate on the real MH_01 excerpt (SE(3) median 0.0096 against 0.0110 m over five seeds), ~15 % slower (docs/speed.md, seventh round). run_sequence.py --config configs/run/accurate.yaml
+# Reproduces the accurate rows: run_sequence.py --config configs/run/accurate.yaml (the previous default: at most one barely-moved frame skipped in a row; more accurate on MH_01, 0.0096 against 0.0109 m over five seeds, ~15 % slower; docs/speed.md, seventh round)
 tracking:
   window: 10
   fixed_frames: 2
