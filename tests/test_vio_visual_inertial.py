@@ -71,6 +71,24 @@ def test_standing_still_does_not_drift(room: Path) -> None:
 
 
 @pytest.mark.slow
+def test_at_rest_at_most_one_frame_is_skipped_in_a_row(room: Path) -> None:
+    """Two skips in a row are the default, but not after a keyframe flagged still: there the
+    zero-velocity priors of the tracked frames hold the position."""
+    from avio.vio.visual_inertial import VisualInertialOdometry
+
+    with open_sequence(room, stop=36) as seq:  # at rest the whole time
+        cam = seq.camera
+        vio = VisualInertialOdometry(OracleFrontend(seq), cam.intrinsics, seq.T_bc,
+                                     (cam.width, cam.height), seq.imu_noise, VioConfig())
+        assert vio.vcfg.max_skipped_run == 2
+        for i in range(len(seq)):
+            f = seq.frame(i)
+            vio.track(i, int(f.t_ns), f.image, f.imu)
+    assert vio.zero_velocity_frames > 3 and len(vio.skipped) > 3
+    assert not bool((np.diff(vio.skipped) == 1).any())
+
+
+@pytest.mark.slow
 def test_gtsam_and_torch_backends_agree_in_the_loop(room: Path) -> None:
     runs = [_run(room, start=40, stop=95, backend=b)[0] for b in ("gtsam", "torch")]
     g, t = runs

@@ -129,9 +129,10 @@ class VioConfig:
     # that prediction, kept relative to the newest keyframe (so it follows that keyframe's later
     # corrections); its IMU joins the next frame's interval. At most max_skipped_run frames
     # since the newest keyframe (2: the window sees at least every third frame; frame ids
-    # count frames). 0 tracks every frame. Two rather than one (configs/run/accurate.yaml):
-    # ~15 % faster; on the held-out synthetic rows as accurate or better (geometric mean of
-    # the ATE ratios 0.91), on MH_01 15 % worse (docs/speed.md, seventh round).
+    # count frames; at most 1 after a keyframe flagged still). 0 tracks every frame. Two
+    # rather than one (configs/run/accurate.yaml): ~15 % faster; on the held-out synthetic
+    # rows better or equal on ten of twelve (geometric mean of the ATE ratios 0.85), on MH_01
+    # 14 % worse (docs/speed.md, seventh round).
     skip_flow_frac: float = 0.02
     max_skipped_run: int = 2
 
