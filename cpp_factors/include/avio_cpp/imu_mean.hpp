@@ -1,52 +1,19 @@
 // Mean of GTSAM's tangent IMU preintegration over a stretch of samples (no covariance, no bias
 // Jacobians): the per-frame state prediction of the VIO loop.
 //
-// The same recursion as avio.imu.propagation._preintegrated_mean (the numpy reference) and
-// avio.imu.preintegration.preintegrate, per step k with h_k = t_{k+1} - t_k, a = acc_k - b_a,
-// w = gyro_k - b_g:
+// The same recursion as avio.imu.preintegration.preintegrate (the differentiable torch one),
+// per step k with h_k = t_{k+1} - t_k, a = acc_k - b_a, w = gyro_k - b_g:
 //   a_nav = Exp(theta) a,  dp += dv h + a_nav h^2 / 2,  dv += a_nav h,
 //   theta += Jr(theta)^-1 w h,
-// and dR = Exp(theta) at the end. Taylor thresholds as the numpy code: |theta| < 1e-4 for
-// Exp, |theta|^2 < 1e-8 for Jr^-1.
+// and dR = Exp(theta) at the end (Exp and Jr^-1 from so3.hpp).
 #pragma once
 
 #include <Eigen/Core>
-#include <Eigen/Geometry>
-#include <cmath>
 #include <cstdint>
 
+#include "avio_cpp/so3.hpp"
+
 namespace avio {
-
-/// Rodrigues' formula with the numpy reference's series below |w| = 1e-4.
-inline Eigen::Matrix3d so3_exp(const Eigen::Vector3d& w) {
-  const double th2 = w.squaredNorm();
-  const double th = std::sqrt(th2);
-  double a, b;
-  if (th < 1e-4) {
-    a = 1.0 - th2 / 6.0;
-    b = 0.5 - th2 / 24.0;
-  } else {
-    a = std::sin(th) / th;
-    b = (1.0 - std::cos(th)) / th2;
-  }
-  Eigen::Matrix3d W;
-  W << 0.0, -w.z(), w.y(), w.z(), 0.0, -w.x(), -w.y(), w.x(), 0.0;
-  return Eigen::Matrix3d::Identity() + a * W + b * (W * W);
-}
-
-/// Jr(theta)^-1 w.
-inline Eigen::Vector3d so3_jr_inv_apply(const Eigen::Vector3d& theta, const Eigen::Vector3d& w) {
-  const double th2 = theta.squaredNorm();
-  double c;
-  if (th2 < 1e-8) {
-    c = 1.0 / 12 + th2 / 720 + th2 * th2 / 30240;
-  } else {
-    const double th = std::sqrt(th2);
-    c = 1 / th2 - (1 + std::cos(th)) / (2 * th * std::sin(th));
-  }
-  const Eigen::Vector3d cr = theta.cross(w);
-  return w + 0.5 * cr + c * theta.cross(cr);
-}
 
 /// Preintegrated (dR, dp, dv) and the total time T of `steps` steps; `t_ns` holds steps + 1
 /// stamps, `acc` and `gyro` steps rows of 3 (row-major), step k holding sample k.

@@ -11,6 +11,7 @@
 #include <cmath>
 
 #include "avio_cpp/camera.hpp"
+#include "avio_cpp/so3.hpp"
 
 namespace avio {
 
@@ -34,12 +35,6 @@ struct EdgeTerms {
   Eigen::Vector2d J_depth = Eigen::Vector2d::Zero();
   bool valid = false;
 };
-
-inline Eigen::Matrix3d skew(const Eigen::Vector3d& a) {
-  Eigen::Matrix3d S;
-  S << 0.0, -a.z(), a.y(), a.z(), 0.0, -a.x(), -a.y(), a.x(), 0.0;
-  return S;
-}
 
 /// Residual and Jacobians of one edge; `same_frame` edges and masked ones return valid = false
 /// with a zero residual (their Jacobians are still filled when the point projects).
