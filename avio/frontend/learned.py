@@ -239,12 +239,12 @@ class LearnedFrontend:
             if hit is None or hit[0].shape != centers.shape or not torch.equal(hit[0], centers):
                 # sampled from this frame's maps alone: grid_sample over the whole store
                 # would interpolate every slot for points that read only one
-                k = int(slot[sel[0]])
+                k = self.store.slot[fid]
                 one = FrameFeatures([lvl[k:k + 1] for lvl in feats.pyramid],
                                     feats.context[k:k + 1])
                 g, c = self.net.patch_features(one, torch.zeros_like(sel), centers)
                 hit = self._patch_cache[fid] = (centers, g, c)
-                self.edge_cache.forget_source(self.store.slot[fid])
+                self.edge_cache.forget_source(k)
             if gmap is None:
                 gmap = hit[1].new_empty((len(patches), *hit[1].shape[1:]))
                 ctx = hit[2].new_empty((len(patches), *hit[2].shape[1:]))
@@ -357,10 +357,9 @@ class LearnedFrontend:
             feats = self.store.features()
             gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
             corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, coords)
-            anchor_conf = None if anchor is None else anchor.refine(
-                anchor.embed(corr, ctx[edge_patch]), edge_patch,
-                *self.net.edge_frames(pf, edge_patch, dst, rank))[1]
+            ctx = ctx[edge_patch]
+            frames = self.net.edge_frames(pf, edge_patch, dst, rank)
+            anchor_conf = None if anchor is None else anchor(corr, ctx, edge_patch, *frames)[1]
         with torch.enable_grad():
-            delta, conf = self.net.refine_edges(self.net.update.embed(corr, ctx[edge_patch]),
-                                                pf, edge_patch, dst, rank)
+            delta, conf = self.net.update(corr, ctx, edge_patch, *frames)
         return (coords + delta) / s, conf, anchor_conf
