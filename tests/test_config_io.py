@@ -292,13 +292,13 @@ def test_every_shipped_config_loads_and_says_what_it_reproduces(path: Path) -> N
         pytest.fail(f"no test knows {rel}")
 
 
-def test_the_accurate_run_config_is_the_default_with_one_skip_in_a_row() -> None:
+def test_the_every_frame_run_config_is_the_default_without_skipping() -> None:
     from avio.vio.visual_inertial import VioConfig
 
     default = load_config(REPO / "configs" / "run" / "default.yaml", VioConfig)
     assert default == VioConfig()
-    accurate = load_config(REPO / "configs" / "run" / "accurate.yaml", VioConfig)
-    assert accurate == dataclasses.replace(default, max_skipped_run=1)
+    every = load_config(REPO / "configs" / "run" / "every_frame.yaml", VioConfig)
+    assert every == dataclasses.replace(default, skip_flow_frac=0.0)
 
 
 def test_pretrain_phase_configs_match_the_shipped_lineage() -> None:

@@ -129,11 +129,12 @@ class VioConfig:
     # that prediction, kept relative to the newest keyframe (so it follows that keyframe's later
     # corrections); its IMU joins the next frame's interval. At most max_skipped_run frames
     # since the newest keyframe (2: the window sees at least every third frame; frame ids
-    # count frames; at most 1 after a keyframe flagged still). 0 tracks every frame. Two
-    # rather than one (configs/run/accurate.yaml): ~15 % faster; on the held-out synthetic
-    # rows better or equal on ten of twelve (geometric mean of the ATE ratios 0.85), on MH_01
-    # 14 % worse (docs/speed.md, seventh round).
-    skip_flow_frac: float = 0.02
+    # count frames; at most 1 after a keyframe flagged still). skip_flow_frac 0 tracks every
+    # frame (configs/run/every_frame.yaml). Two skips rather than one: on the twelve held-out
+    # synthetic rows a geometric mean of the ATE ratios of 0.85. 3 % of the width rather than
+    # 2 %: ~10 % fewer frames tracked on MH_01 (and 0.0083 against 0.0109 m over five seeds),
+    # a geometric mean of 0.99 over eighteen synthetic rows (docs/speed.md, eighth round).
+    skip_flow_frac: float = 0.03
     max_skipped_run: int = 2
 
     def __post_init__(self) -> None:

@@ -47,5 +47,5 @@ bias_prior_sigma_acc: 0.1
 bias_prior_sigma_gyro: 0.01
 bias_input: window_mean
 bias_chain: true
-skip_flow_frac: 0.02
+skip_flow_frac: 0.03
 max_skipped_run: 2

@@ -1,4 +1,4 @@
-# Reproduces the accurate rows: run_sequence.py --config configs/run/accurate.yaml (the previous default: at most one barely-moved frame skipped in a row; more accurate on MH_01, 0.0096 against 0.0109 m over five seeds, ~15 % slower; docs/speed.md, seventh round)
+# Reproduces tracking every frame: python scripts/run_sequence.py --config configs/run/every_frame.yaml (no frame is skipped however little it moved; the reference for what skipping costs and buys, docs/speed.md, eighth round)
 tracking:
   window: 10
   fixed_frames: 2
@@ -47,5 +47,5 @@ bias_prior_sigma_acc: 0.1
 bias_prior_sigma_gyro: 0.01
 bias_input: window_mean
 bias_chain: true
-skip_flow_frac: 0.02
-max_skipped_run: 1
+skip_flow_frac: 0.0
+max_skipped_run: 2
