@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avio.backend.gtsam_window import make_pim
+from avio.backend.gtsam_window import _factor_pim, make_pim
 from avio.backend.marginalization import drop_oldest
 from avio.backend.window import (
     ImuConfig,
@@ -116,6 +116,22 @@ def test_merge_out_keyframe_re_preintegrates_the_raw_samples() -> None:
     assert not np.isin(m.edge_dst, [4]).any()
     with pytest.raises(ValueError):
         merge_out_keyframe(w, 0)
+
+
+def test_factors_share_the_preintegration_of_equal_intervals() -> None:
+    """The graph builder integrates an interval once while its samples and predicted bias stay
+    the same: the shared object equals a fresh ``make_pim``; another bias gives another."""
+    w = make_synthetic_window(3, SMALL)
+    a, b = _factor_pim(w, 1), _factor_pim(w.copy(), 1)
+    assert a is b and a is not make_pim(w, 1)
+    np.testing.assert_array_equal(a.preintegrated(), make_pim(w, 1).preintegrated())
+    np.testing.assert_array_equal(a.preintMeasCov(), make_pim(w, 1).preintMeasCov())
+    assert _factor_pim(w, 1, combined=True) is not a
+    moved = w.copy()
+    moved.bias_pred_acc = moved.bias_pred_acc + 0.01
+    c = _factor_pim(moved, 1)
+    assert c is not a
+    np.testing.assert_array_equal(c.preintegrated(), make_pim(moved, 1).preintegrated())
 
 
 def test_imu_config_round_trips_and_old_layout_loads(tmp_path: Path) -> None:

@@ -202,6 +202,26 @@ def test_onnx_encoder_gives_the_torch_features() -> None:
         LearnedFrontend(encoder_runtime="tensorrt")
 
 
+def test_prepare_exports_the_encoder_before_the_first_frame() -> None:
+    """``prepare`` builds the ONNX Runtime session and fixes the sizes ahead of the frames; the
+    frames after it get exactly the features a front end without it gives."""
+    rng = np.random.default_rng(5)
+    img = (rng.random((480, 752)) * 255).astype(np.uint8)
+    ready, lazy = LearnedFrontend(), LearnedFrontend()
+    assert ready._onnx is None
+    ready.prepare((752, 480))
+    assert ready._onnx is not None and ready.input_size == (376, 240)
+    assert not len(ready.store)  # the warm-up frame is not stored
+    ready.add_frame(0, img)
+    lazy.add_frame(0, img)
+    for a, b in zip(ready.store.pyramid + [ready.store.context],
+                    lazy.store.pyramid + [lazy.store.context], strict=True):
+        assert torch.equal(a[ready.store.slot[0]], b[lazy.store.slot[0]])
+    torch_fe = LearnedFrontend(encoder_runtime="torch")
+    torch_fe.prepare((752, 480))
+    assert torch_fe._onnx is None and torch_fe.input_size == (376, 240)
+
+
 def test_edge_reuse_keeps_the_start_of_unmoved_edges_and_recomputes_moved_ones() -> None:
     """An edge whose start moved less than edge_reuse_px keeps its correlation: same as a
     fresh prediction from the old start. Beyond the tolerance it is predicted afresh; a new

@@ -183,6 +183,39 @@ def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
         LearningConfig(visual_params="trunk")
 
 
+def test_conf_head_learning_leaves_the_matches_alone(plane: Path) -> None:
+    """visual_params='conf_head': only the last confidence layer gets gradients and steps (the
+    `ba` loss reaches it through the solution); the matches after a step equal the
+    pre-trained ones exactly, the confidences do not."""
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    learner = OnlineLearner(net.update, None, config=LearningConfig(
+        visual_params="conf_head", visual_every=1, visual_lr=1e-2, visual_loss="ba"))
+    assert {id(p) for p in learner.visual.params} == {id(p) for p in net.update.conf.parameters()}
+    fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
+    for i in range(2):
+        img = (pr["images"][i].numpy() * 255).round().astype(np.uint8)
+        fe.add_frame(i, img)
+        learner.add_image(i, img)
+    learner.start(("visual",))
+    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
+    init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
+    before = fe.predict(patches, pr["ep"], pr["ed"], init)
+    _, target, conf, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    assert conf.requires_grad and not target.requires_grad
+    # a stand-in for the solver: depths that depend on the confidences
+    depth = pr["d"] * (1 + 0.5 * (conf.mean() - 0.5))
+    w0 = {k: v.clone() for k, v in net.update.state_dict().items()}
+    assert learner.visual_feedback([0, 1], pr["R"], pr["t"], depth, pr["uv"], pr["pf"],
+                                   pr["ep"], pr["ed"], pr["K"], pr["T_bc"], target) is not None
+    assert learner.stats.visual_steps == 1
+    changed = {k for k, v in net.update.state_dict().items() if not torch.equal(v, w0[k])}
+    assert changed and all(k.startswith("conf.") for k in changed)
+    after = fe.predict(patches, pr["ep"], pr["ed"], init)
+    assert torch.equal(after.target_uv, before.target_uv)
+    assert not torch.equal(after.confidence, before.confidence)
+
+
 def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
         plane: Path) -> None:
     """The anchor is a frozen copy of the predictor learning began with: zero drift before any

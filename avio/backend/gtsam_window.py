@@ -24,6 +24,7 @@ graph of CustomFactors stays the reference (``schur=False``), built on first use
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import gtsam
@@ -37,6 +38,7 @@ from avio.backend.problem import (
 )
 from avio.backend.visual_schur import VisualSchur
 from avio.backend.window import STATE_DIM, MarginalPrior, Window
+from avio.data.types import ImuNoise
 from avio.errors import SolverError
 from avio.factors.bias_prior import bias_prior_factor
 from avio.factors.imu import imu_factor, integrate_measurements
@@ -130,16 +132,48 @@ def visual_problem(window: Window) -> VisualProblem:
 
 def make_pim(window: Window, k: int, combined: bool = False):  # noqa: ANN201 - gtsam pim
     """GTSAM preintegration of interval k -> k+1 at the predicted bias of keyframe k (its valid,
-    unpadded samples through ``avio.factors.imu.integrate_measurements``)."""
-    noise = window.imu.noise
-    bias = gtsam.imuBias.ConstantBias(window.bias_pred_acc[k], window.bias_pred_gyro[k])
+    unpadded samples through ``avio.factors.imu.integrate_measurements``); a new object."""
+    return _integrate_interval(combined, window.imu.noise, *_interval_inputs(window, k))
+
+
+def _interval_inputs(window: Window, k: int) -> tuple[np.ndarray, ...]:
+    """Interval k's predicted bias (acc, gyro) and valid samples (acc, gyro, dt)."""
+    valid = np.asarray(window.imu_mask[k], dtype=bool)
+    return (np.asarray(window.bias_pred_acc[k], dtype=np.float64),
+            np.asarray(window.bias_pred_gyro[k], dtype=np.float64),
+            *(np.ascontiguousarray(a[valid], dtype=np.float64)
+              for a in (window.imu_acc[k], window.imu_gyro[k], window.imu_dt[k])))
+
+
+def _integrate_interval(combined: bool, noise: ImuNoise, ba: np.ndarray, bg: np.ndarray,
+                        acc: np.ndarray, gyro: np.ndarray, dt: np.ndarray):  # noqa: ANN202
+    bias = gtsam.imuBias.ConstantBias(ba, bg)
     if combined:
         pim = gtsam.PreintegratedCombinedMeasurements(combined_preintegration_params(noise), bias)
     else:
         pim = gtsam.PreintegratedImuMeasurements(preintegration_params(noise), bias)
-    valid = np.asarray(window.imu_mask[k], dtype=bool)
-    return integrate_measurements(pim, window.imu_acc[k][valid], window.imu_gyro[k][valid],
-                                  window.imu_dt[k][valid])
+    return integrate_measurements(pim, acc, gyro, dt)
+
+
+# Preintegrations by content, for the factors only (a factor copies its preintegration, so they
+# can share one): an interval keeps its samples and predicted bias over the ~10 solves it
+# stays in the window, and re-integrating it every time cost ~1 % of a run.
+_PIM_CACHE: OrderedDict[tuple, object] = OrderedDict()
+_PIM_CACHE_SIZE = 64
+
+
+def _factor_pim(window: Window, k: int, combined: bool = False):  # noqa: ANN202 - gtsam pim
+    """``make_pim``'s result, shared between equal intervals: pass it to a factor only."""
+    inputs = _interval_inputs(window, k)
+    key = (combined, window.imu.noise, *(a.tobytes() for a in inputs))
+    pim = _PIM_CACHE.get(key)
+    if pim is None:
+        pim = _PIM_CACHE[key] = _integrate_interval(combined, window.imu.noise, *inputs)
+        if len(_PIM_CACHE) > _PIM_CACHE_SIZE:
+            _PIM_CACHE.popitem(last=False)
+    else:
+        _PIM_CACHE.move_to_end(key)
+    return pim
 
 
 def insert_states(window: Window, values: gtsam.Values, with_imu: bool,
@@ -218,9 +252,9 @@ def add_imu_factors(window: Window, config: SolveConfig, graph: gtsam.NonlinearF
     frames = list(range(K)) if frames is None else [int(k) for k in frames]
     for k in (k for k in frames if k < K - 1):
         if config.mode == "learned":
-            graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(k), make_pim(window, k)))
+            graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(k), _factor_pim(window, k)))
         else:
-            pim = make_pim(window, k, combined=True)
+            pim = _factor_pim(window, k, combined=True)
             graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1),
                                               pim))
     if window.zero_velocity is not None:

@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             "init": result.get("init"),
             "reinitialisations": len(result.get("reinitialisations", [])),
             "ate_rmse_se3_m": None, "ate_rmse_sim3_m": None, "scale_error": None,
-            "fps": fps, "wall_s": result["wall_s"],
+            "fps": fps, "wall_s": result["wall_s"], "prepare_s": result["prepare_s"],
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "sequence": seq.summary(), "config": config_to_dict(config),
             "network_input_size": getattr(frontend, "input_size", None),

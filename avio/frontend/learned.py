@@ -203,11 +203,25 @@ class LearnedFrontend:
         self._patch_cache.pop(int(frame_id), None)
         self.edge_cache.forget_frame(self.store.slot[int(frame_id)])
 
+    def prepare(self, image_size: tuple[int, int]) -> None:
+        """Get ready for frames of ``image_size`` (W, H) before the first one arrives: export
+        the encoder to ONNX Runtime and run it once at the working size. Without this the
+        first frame pays it (~1 s: importing onnx, the export, the first run), which a live
+        camera cannot wait for; trackers call it before their loop."""
+        if self.image_size is None or (not len(self.store) and
+                                       tuple(image_size) != self.image_size):
+            self._set_image_size(tuple(image_size))
+        if self.encoder_runtime == "onnx":
+            w, h = self.input_size
+            with torch.no_grad():
+                self._encode(torch.zeros((1, h, w), dtype=torch.uint8))
+
     def _encode(self, x: torch.Tensor) -> FrameFeatures:
-        """The frozen encoder on (1,H,W) uint8, by the chosen runtime (exported on first use)."""
+        """The frozen encoder on (1,H,W) uint8, by the chosen runtime (exported on first use:
+        constructing a front end stays cheap; :meth:`prepare` does it ahead of the frames)."""
         if self.encoder_runtime == "torch":
             return self.net.encode(x)
-        if self._onnx is None:  # exported on the first frame (~0.4 s), not by every import
+        if self._onnx is None:
             self._onnx = OnnxEncoder(self.net)
         return self._onnx(x)
 
@@ -230,11 +244,19 @@ class LearnedFrontend:
         """Matching patches and context of ``patches``, sampled once per frame and patch set
         (a frame whose patch centres did not change since the last call reuses them), and each
         patch's index among its frame's patches."""
-        gmap = ctx = None
-        local = torch.empty(len(patches), dtype=torch.long)
-        for fid in torch.unique(patches.frame).tolist():
-            sel = (patches.frame == fid).nonzero(as_tuple=True)[0]
-            centers = patches.uv[sel].float() * scale
+        if not len(patches):
+            return None, None, torch.empty(0, dtype=torch.long)
+        frames, counts = torch.unique_consecutive(patches.frame, return_counts=True)
+        runs = frames.tolist()
+        if len(set(runs)) != len(runs):  # a frame's patches not in one run: by frame id
+            frames, counts = torch.unique(patches.frame, return_counts=True)
+            order = torch.argsort(patches.frame, stable=True)
+        else:
+            order = None
+        uv = patches.uv if order is None else patches.uv[order]
+        pieces = []
+        for fid, sl in zip(frames.tolist(), torch.split(uv, counts.tolist()), strict=True):
+            centers = sl.float() * scale
             hit = self._patch_cache.get(fid)
             if hit is None or hit[0].shape != centers.shape or not torch.equal(hit[0], centers):
                 # sampled from this frame's maps alone: grid_sample over the whole store
@@ -242,14 +264,18 @@ class LearnedFrontend:
                 k = self.store.slot[fid]
                 one = FrameFeatures([lvl[k:k + 1] for lvl in feats.pyramid],
                                     feats.context[k:k + 1])
-                g, c = self.net.patch_features(one, torch.zeros_like(sel), centers)
+                g, c = self.net.patch_features(
+                    one, torch.zeros(len(centers), dtype=torch.long), centers)
                 hit = self._patch_cache[fid] = (centers, g, c)
                 self.edge_cache.forget_source(k)
-            if gmap is None:
-                gmap = hit[1].new_empty((len(patches), *hit[1].shape[1:]))
-                ctx = hit[2].new_empty((len(patches), *hit[2].shape[1:]))
-            gmap[sel], ctx[sel] = hit[1], hit[2]
-            local[sel] = torch.arange(len(sel))
+            pieces.append(hit)
+        gmap = torch.cat([h[1] for h in pieces])
+        ctx = torch.cat([h[2] for h in pieces])
+        local = torch.cat([torch.arange(n) for n in counts.tolist()])
+        if order is not None:  # back to the patches' own order
+            inv = torch.empty_like(order)
+            inv[order] = torch.arange(len(order))
+            gmap, ctx, local = gmap[inv], ctx[inv], local[inv]
         return gmap, ctx, local
 
     def _predict_reusing(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
@@ -260,18 +286,24 @@ class LearnedFrontend:
         targets of those are their cached start + the new delta."""
         cache, net = self.edge_cache, self.net
         cache.fit(self.store.capacity, int(local.max()) + 1, net.update.norm.normalized_shape[0])
-        src, loc = pf[edge_patch], local[edge_patch]
-        old = cache.start[src, loc, dst]
-        hit = cache.valid[src, loc, dst] & (
+        # one flat index into the (S, P, S) cache: index_select and index_copy_ move the same
+        # rows as advanced indexing on three axes, several times faster on the CPU
+        _, n_p, n_s = cache.valid.shape
+        flat = (pf[edge_patch] * n_p + local[edge_patch]) * n_s + dst
+        starts, xs = cache.start.view(-1, 2), cache.x.view(-1, cache.x.shape[-1])
+        old = starts.index_select(0, flat)
+        hit = cache.valid.view(-1).index_select(0, flat) & (
             (old - coords).abs() <= self.edge_reuse_px * scale).all(-1)
         miss = (~hit).nonzero(as_tuple=True)[0]
-        x = cache.x[src, loc, dst]
+        x = xs.index_select(0, flat)
         start = torch.where(hit[:, None], old, coords)
         if miss.numel():
-            x[miss] = net.embed_edges(feats, gmap, ctx, edge_patch[miss], dst[miss],
-                                      coords[miss])
-            m = (src[miss], loc[miss], dst[miss])
-            cache.start[m], cache.x[m], cache.valid[m] = coords[miss], x[miss], True
+            x.index_copy_(0, miss, net.embed_edges(feats, gmap, ctx, edge_patch[miss],
+                                                   dst[miss], coords[miss]))
+            m = flat.index_select(0, miss)
+            starts.index_copy_(0, m, coords.index_select(0, miss))
+            xs.index_copy_(0, m, x.index_select(0, miss))
+            cache.valid.view(-1)[m] = True
         cache.hits += int(hit.sum())
         cache.edges += int(hit.numel())
         delta, conf = net.refine_edges(x, pf, edge_patch, dst, rank)

@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 MODULES = ("visual", "imu")
 VISUAL_LOSSES = ("ba", "match", "both")
-VISUAL_PARAMS = ("all", "delta_head")
+VISUAL_PARAMS = ("all", "delta_head", "conf_head")
 
 
 @dataclass(frozen=True)
@@ -65,9 +65,10 @@ class LearningConfig:
     # larger corrections that bootstrapping and visual-only tracking need
     # (docs/online_learning.md, "Start-jitter replay").
     start_jitter_px: float = 0.0
-    # which of the correspondence predictor's weights the visual loss updates: "all", or
+    # which of the correspondence predictor's weights the visual loss updates: "all",
     # "delta_head" (the last flow layer only: the confidences, which the solver's weights come
-    # from, stay exactly the pre-trained ones)
+    # from, stay exactly the pre-trained ones) or "conf_head" (the last confidence layer only:
+    # the matches stay the pre-trained ones, the solver's weights of them learn)
     visual_params: str = "all"
     # Confidence anchor (not in the paper; 0 = off): this weight times the mean squared change
     # of the predictor's confidences against the weights learning began with, on the same
@@ -233,13 +234,16 @@ class _GuardedOptimizer:
 
 
 def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:
-    """The part of the predictor the visual loss updates (``visual_params``); with
-    ``delta_head`` the rest is frozen (requires_grad off), so no gradient is computed for it."""
+    """The part of the predictor the visual loss updates (``visual_params``); with a head
+    (``delta_head``, ``conf_head``) the rest is frozen (requires_grad off), so no gradient is
+    computed for it."""
     if cfg.visual_params == "all":
         return predictor
-    head = getattr(predictor, "delta", None)
+    name = cfg.visual_params.removesuffix("_head")
+    head = getattr(predictor, name, None)
     if not isinstance(head, nn.Module):
-        raise ConfigError("visual_params 'delta_head' needs a predictor with a .delta head")
+        raise ConfigError(f"visual_params {cfg.visual_params!r} needs a predictor with a "
+                          f".{name} head")
     for p in predictor.parameters():
         p.requires_grad_(False)
     for p in head.parameters():

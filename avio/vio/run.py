@@ -63,6 +63,10 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
     VIO); returns the trajectory of every frame, the frame count, wall time and timings.
     ``switches``: at frame index i, start learning those modules (an empty tuple: stop)."""
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    t_prepare = time.perf_counter()
+    prepare = getattr(tracker.frontend, "prepare", None)
+    if prepare is not None:  # model export and warm-up: start-up, not the first frame
+        prepare((seq.camera.width, seq.camera.height))
     t_start = time.perf_counter()
     name = f"{'VIO' if with_imu else 'VO'} {tracker.frontend.name}"
     bar = tqdm(range(n), desc=name, file=sys.stderr, disable=not progress, unit="frame")
@@ -95,6 +99,7 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
     wall = time.perf_counter() - t_start
     t_ns, p, R = tracker.trajectory()
     out = {"t_ns": t_ns, "p_wb": p, "R_wb": R, "frames": tracked, "wall_s": wall,
+           "prepare_s": t_start - t_prepare,
            "keyframes_in_window": len(tracker.graph), "timing": tracker.times.summary()}
     if tracker.edge_log is not None:
         out["edges"] = tracker.edge_log.arrays()
