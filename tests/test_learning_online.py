@@ -148,15 +148,19 @@ def test_start_jitter_replay_offsets_and_gradients(plane: Path) -> None:
     assert all(p.grad is None for p in net.fnet.parameters())
 
 
-def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
-    """visual_params='delta_head': only the last flow layer gets gradients and steps; the
-    confidences after a step equal the pre-trained ones exactly."""
+@pytest.mark.parametrize("head", ["delta", "conf"])
+def test_head_learning_steps_only_its_head(plane: Path, head: str) -> None:
+    """visual_params='delta_head' (match loss): only the last flow layer gets gradients and
+    steps, the confidences after a step equal the pre-trained ones exactly. 'conf_head' (the
+    `ba` loss, which reaches it through the solution): only the last confidence layer, the
+    matches stay exactly."""
     pr = _plane_problem(plane)
     net = load_frontend(default_weights_path())
     learner = OnlineLearner(net.update, None, config=LearningConfig(
-        visual_params="delta_head", visual_every=1, visual_lr=1e-3, visual_loss="match"))
-    head = {id(p) for p in net.update.delta.parameters()}
-    assert {id(p) for p in learner.visual.params} == head
+        visual_params=f"{head}_head", visual_every=1, visual_lr=1e-3 if head == "delta" else 1e-2,
+        visual_loss="match" if head == "delta" else "ba"))
+    layer = getattr(net.update, head)
+    assert {id(p) for p in learner.visual.params} == {id(p) for p in layer.parameters()}
     fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
     for i in range(2):
         img = (pr["images"][i].numpy() * 255).round().astype(np.uint8)
@@ -168,52 +172,22 @@ def test_delta_head_learning_leaves_the_confidences_alone(plane: Path) -> None:
     before = fe.predict(patches, pr["ep"], pr["ed"], init)
     _, target, conf, no_anchor = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
     assert no_anchor is None
-    assert target.requires_grad and not conf.requires_grad
+    assert target.requires_grad == (head == "delta") and conf.requires_grad == (head == "conf")
+    # for the ba loss, a stand-in for the solver: depths that depend on the confidences
+    depth = pr["d"] if head == "delta" else pr["d"] * (1 + 0.5 * (conf.mean() - 0.5))
     w = lambda: {k: v.clone() for k, v in net.update.state_dict().items()}  # noqa: E731
     w0 = w()
-    assert learner.visual_feedback([0, 1], pr["R"], pr["t"], pr["d"], pr["uv"], pr["pf"],
-                                   pr["ep"], pr["ed"], pr["K"], pr["T_bc"], target) is not None
-    assert learner.stats.visual_steps == 1
-    changed = {k for k, v in w().items() if not torch.equal(v, w0[k])}
-    assert changed and all(k.startswith("delta.") for k in changed)
-    after = fe.predict(patches, pr["ep"], pr["ed"], init)
-    assert torch.equal(after.confidence, before.confidence)
-    assert not torch.equal(after.target_uv, before.target_uv)
-    with pytest.raises(ConfigError, match="visual_params"):
-        LearningConfig(visual_params="trunk")
-
-
-def test_conf_head_learning_leaves_the_matches_alone(plane: Path) -> None:
-    """visual_params='conf_head': only the last confidence layer gets gradients and steps (the
-    `ba` loss reaches it through the solution); the matches after a step equal the
-    pre-trained ones exactly, the confidences do not."""
-    pr = _plane_problem(plane)
-    net = load_frontend(default_weights_path())
-    learner = OnlineLearner(net.update, None, config=LearningConfig(
-        visual_params="conf_head", visual_every=1, visual_lr=1e-2, visual_loss="ba"))
-    assert {id(p) for p in learner.visual.params} == {id(p) for p in net.update.conf.parameters()}
-    fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
-    for i in range(2):
-        img = (pr["images"][i].numpy() * 255).round().astype(np.uint8)
-        fe.add_frame(i, img)
-        learner.add_image(i, img)
-    learner.start(("visual",))
-    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
-    init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
-    before = fe.predict(patches, pr["ep"], pr["ed"], init)
-    _, target, conf, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
-    assert conf.requires_grad and not target.requires_grad
-    # a stand-in for the solver: depths that depend on the confidences
-    depth = pr["d"] * (1 + 0.5 * (conf.mean() - 0.5))
-    w0 = {k: v.clone() for k, v in net.update.state_dict().items()}
     assert learner.visual_feedback([0, 1], pr["R"], pr["t"], depth, pr["uv"], pr["pf"],
                                    pr["ep"], pr["ed"], pr["K"], pr["T_bc"], target) is not None
     assert learner.stats.visual_steps == 1
-    changed = {k for k, v in net.update.state_dict().items() if not torch.equal(v, w0[k])}
-    assert changed and all(k.startswith("conf.") for k in changed)
+    changed = {k for k, v in w().items() if not torch.equal(v, w0[k])}
+    assert changed and all(k.startswith(f"{head}.") for k in changed)
     after = fe.predict(patches, pr["ep"], pr["ed"], init)
-    assert torch.equal(after.target_uv, before.target_uv)
-    assert not torch.equal(after.confidence, before.confidence)
+    kept, moved = ("confidence", "target_uv") if head == "delta" else ("target_uv", "confidence")
+    assert torch.equal(getattr(after, kept), getattr(before, kept))
+    assert not torch.equal(getattr(after, moved), getattr(before, moved))
+    with pytest.raises(ConfigError, match="visual_params"):
+        LearningConfig(visual_params="trunk")
 
 
 def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
