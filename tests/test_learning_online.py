@@ -230,6 +230,70 @@ def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
     assert float(drift()) < 0.5 * float(moved)
 
 
+def test_quantile_anchor_holds_the_distribution_not_the_edges() -> None:
+    """``confidence_anchor_mode: quantile`` is zero for any reordering of the anchor's
+    confidences (per axis), never above the per-edge drift, and positive once the
+    distribution moves."""
+    learner = OnlineLearner(None, None, config=LearningConfig(confidence_anchor_mode="quantile"))
+    edge = OnlineLearner(None, None)
+    gen = torch.Generator().manual_seed(0)
+    anchor = torch.rand((200, 2), generator=gen, dtype=torch.float64)
+    shuffled = anchor[torch.randperm(200, generator=gen)]
+    assert float(learner.confidence_drift(shuffled, anchor)) == 0.0
+    assert float(edge.confidence_drift(shuffled, anchor)) > 0.01
+    moved = (shuffled + 0.1).requires_grad_(True)
+    q = learner.confidence_drift(moved, anchor)
+    value, per_edge = float(q.detach()), float(edge.confidence_drift(moved, anchor).detach())
+    assert value == pytest.approx(0.01) and value <= per_edge
+    q.backward()
+    assert bool((moved.grad > 0).all())
+    with pytest.raises(ConfigError, match="confidence_anchor_mode"):
+        LearningConfig(confidence_anchor_mode="median")
+
+
+def test_solver_weighted_match_loss_ignores_edges_the_solver_does_not_trust(plane: Path
+                                                                           ) -> None:
+    """``match_weighting: solver``: equal weights give the plain mean; an edge of weight 0
+    gets no gradient, and the loss is the mean over the other edges."""
+    pr = _plane_problem(plane)
+    true_uv, _ = reproject(pr["R"], pr["t"], pr["T_bc"], pr["K"], pr["uv"], pr["d"], pr["pf"],
+                           pr["ed"])
+    uv = (true_uv + 0.7).requires_grad_(True)
+    args = (pr["images"], pr["uv"], pr["pf"], uv, pr["ed"])
+    plain, n = match_photometric_loss(*args)
+    same, _ = match_photometric_loss(*args, weight=torch.full((len(uv),), 3.0))
+    assert n > 20 and float(same) == pytest.approx(float(plain), rel=1e-12)
+    w = torch.ones(len(uv), dtype=torch.float64)
+    w[0] = 0.0
+    loss, _ = match_photometric_loss(*args, weight=w)
+    loss.backward()
+    assert float(uv.grad[0].abs().sum()) == 0.0 and float(uv.grad[1:].abs().sum()) > 0
+    with pytest.raises(ConfigError, match="match_weighting"):
+        LearningConfig(match_weighting="confidence")
+
+
+def test_anchor_reaching_the_head_alone_moves_only_the_confidence_layer(plane: Path) -> None:
+    """``confidence_anchor_reach: head``: the same targets and confidences, but the
+    confidences' gradient reaches the confidence layer alone (the targets' the rest)."""
+    with pytest.raises(ConfigError, match="confidence_anchor_reach"):
+        LearningConfig(confidence_anchor_reach="trunk")
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    fe = LearnedFrontend(net=net, edge_reuse_px=0.0)
+    for i in range(2):
+        fe.add_frame(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
+    patches = PatchSet(pr["pf"], pr["uv"], pr["d"])
+    init = pr["uv"] + torch.tensor([1.5, -1.0], dtype=torch.float64)
+    _, t_all, c_all, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init)
+    _, t_head, c_head, _ = fe.predict_differentiable(patches, pr["ep"], pr["ed"], init,
+                                                     conf_head_only=True)
+    assert torch.equal(t_all, t_head) and torch.equal(c_all, c_head)
+    c_head.sum().backward()
+    grads = {k for k, p in net.update.named_parameters()
+             if p.grad is not None and bool(p.grad.abs().sum() > 0)}
+    assert grads and all(k.startswith("conf.") for k in grads)
+
+
 def test_bilinear_sampling_interpolates_and_flags_outside() -> None:
     img = torch.arange(12, dtype=torch.float32).reshape(1, 3, 4)  # value = 4 v + u
     uv = torch.tensor([[1.5, 0.5], [3.0, 2.0], [-0.1, 1.0], [1.0, 2.5]], dtype=torch.float64,

@@ -348,7 +348,8 @@ class LearnedFrontend:
 
     def predict_differentiable(self, patches: PatchSet, edge_patch: torch.Tensor,
                                edge_dst: torch.Tensor, init_uv: torch.Tensor,
-                               anchor: torch.nn.Module | None = None
+                               anchor: torch.nn.Module | None = None,
+                               conf_head_only: bool = False
                                ) -> tuple[EdgeSet, torch.Tensor, torch.Tensor,
                                           torch.Tensor | None]:
         """One prediction of every edge whose targets (E,2, full-resolution px) and confidences
@@ -359,7 +360,7 @@ class LearnedFrontend:
         change."""
         self.edge_cache = EdgeCache()
         target, conf, anchor_conf = self._predict_with_grad(patches, edge_patch, edge_dst,
-                                                            init_uv, anchor)
+                                                            init_uv, anchor, conf_head_only)
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         if anchor_conf is not None:
             anchor_conf = anchor_conf.clamp(CONF_EPS, 1 - CONF_EPS)
@@ -377,11 +378,13 @@ class LearnedFrontend:
 
     def _predict_with_grad(self, patches: PatchSet, edge_patch: torch.Tensor,
                            edge_dst: torch.Tensor, start_uv: torch.Tensor,
-                           anchor: torch.nn.Module | None = None
+                           anchor: torch.nn.Module | None = None,
+                           conf_head_only: bool = False
                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One network call from ``start_uv`` (full-resolution px) with gradients into the
         predictor: targets (E,2, full-resolution px) and unclamped confidences (E,2); and the
-        unclamped confidences of ``anchor`` on the same correlation (None without it)."""
+        unclamped confidences of ``anchor`` on the same correlation (None without it). With
+        ``conf_head_only`` the confidences' gradients reach the confidence layer alone."""
         pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
         coords = start_uv.float() * s
@@ -393,5 +396,7 @@ class LearnedFrontend:
             frames = self.net.edge_frames(pf, edge_patch, dst, rank)
             anchor_conf = None if anchor is None else anchor(corr, ctx, edge_patch, *frames)[1]
         with torch.enable_grad():
-            delta, conf = self.net.update(corr, ctx, edge_patch, *frames)
+            u = self.net.update
+            x = u.messages(u.embed(corr, ctx), edge_patch, *frames)
+            delta, conf = u.delta(x), torch.sigmoid(u.conf(x.detach() if conf_head_only else x))
         return (coords + delta) / s, conf, anchor_conf

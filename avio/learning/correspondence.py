@@ -203,6 +203,12 @@ class CorrespondencePredictor(nn.Module):
     def refine(self, x: torch.Tensor, edge_patch: torch.Tensor, edge_src: torch.Tensor,
                edge_dst: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Messages between the edges of a patch and of a frame pair, then the heads."""
+        x = self.messages(x, edge_patch, edge_src, edge_dst)
+        return self.delta(x), torch.sigmoid(self.conf(x))
+
+    def messages(self, x: torch.Tensor, edge_patch: torch.Tensor, edge_src: torch.Tensor,
+                 edge_dst: torch.Tensor) -> torch.Tensor:
+        """The edges' features (E,dim) after the messages, before the two heads."""
         ip, inx = neighbor_edges(edge_patch, edge_dst)
         e = x.shape[0]  # a missing neighbour (-1) reads the zero row appended at index e
         ip, inx = torch.where(ip < 0, e, ip), torch.where(inx < 0, e, inx)
@@ -212,5 +218,4 @@ class CorrespondencePredictor(nn.Module):
         x = x + self.agg_patch(x, edge_patch)
         pair = edge_src * (int(edge_dst.max().item()) + 1 if edge_dst.numel() else 1) + edge_dst
         x = x + self.agg_pair(x, pair)
-        x = x + self.gate(x) * self.res(x)
-        return self.delta(x), torch.sigmoid(self.conf(x))
+        return x + self.gate(x) * self.res(x)

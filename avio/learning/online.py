@@ -37,6 +37,9 @@ log = logging.getLogger(__name__)
 MODULES = ("visual", "imu")
 VISUAL_LOSSES = ("ba", "match", "both")
 VISUAL_PARAMS = ("all", "delta_head", "conf_head")
+ANCHOR_MODES = ("edge", "quantile")
+ANCHOR_REACHES = ("all", "head")
+MATCH_WEIGHTINGS = ("none", "solver")
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,17 @@ class LearningConfig:
     # edges. The solver's weights come from the confidences, and the match loss does not
     # score them (docs/online_learning.md, "Confidence anchor").
     confidence_anchor: float = 0.0
+    # "edge": each edge's confidence is held to the anchor's; "quantile": only their
+    # distribution (sorted values) is, so the ranking of the edges may change
+    confidence_anchor_mode: str = "edge"
+    # where the anchor's gradient goes: "all" the whole predictor; "head" the confidence
+    # layer alone, so that the match loss moves the shared layers freely and the confidence
+    # layer re-learns the pre-trained confidences on their new features
+    confidence_anchor_reach: str = "all"
+    # the match loss's mean over the edges: "none" plain, "solver" weighted by the solver's
+    # weights of the edges (confidence ** power x robust weight, as constants), so that the
+    # matches the solver trusts count and its outliers do not
+    match_weighting: str = "none"
     max_grad_norm: float = 1.0  # gradient clipping of each step
     explode_factor: float = 20.0  # a loss above this x the running median is skipped
     rollback_after: int = 5  # consecutive bad steps before the weights roll back
@@ -91,6 +105,15 @@ class LearningConfig:
         if self.visual_params not in VISUAL_PARAMS:
             raise ConfigError(f"visual_params must be one of {VISUAL_PARAMS}, got "
                               f"{self.visual_params!r}")
+        if self.match_weighting not in MATCH_WEIGHTINGS:
+            raise ConfigError(f"match_weighting must be one of {MATCH_WEIGHTINGS}, got "
+                              f"{self.match_weighting!r}")
+        if self.confidence_anchor_reach not in ANCHOR_REACHES:
+            raise ConfigError(f"confidence_anchor_reach must be one of {ANCHOR_REACHES}, got "
+                              f"{self.confidence_anchor_reach!r}")
+        if self.confidence_anchor_mode not in ANCHOR_MODES:
+            raise ConfigError(f"confidence_anchor_mode must be one of {ANCHOR_MODES}, got "
+                              f"{self.confidence_anchor_mode!r}")
         if self.visual_loss not in VISUAL_LOSSES:
             raise ConfigError(f"visual_loss must be one of {VISUAL_LOSSES}, got "
                               f"{self.visual_loss!r}")
@@ -329,12 +352,14 @@ class OnlineLearner:
                         edge_dst: torch.Tensor, intrinsics: torch.Tensor, T_bc: torch.Tensor,
                         target_uv: torch.Tensor | None = None,
                         jittered_uv: torch.Tensor | None = None,
-                        confidence_drift: torch.Tensor | None = None) -> float | None:
+                        confidence_drift: torch.Tensor | None = None,
+                        solver_weight: torch.Tensor | None = None) -> float | None:
         """The visual loss of the differentiable window solution (frames in window order,
         ``patch_frame`` / ``edge_dst`` local) and / or of the predicted ``target_uv`` (E,2),
         as ``visual_loss`` says, plus the match loss of ``jittered_uv`` (E,2: the same edges
         predicted from jittered starts, see ``start_jitter_px``) and ``confidence_anchor``
-        times ``confidence_drift``; accumulates its gradient, steps when due."""
+        times ``confidence_drift``; accumulates its gradient, steps when due.
+        ``solver_weight`` (E,2): the solver's weights of the edges (``match_weighting``)."""
         if not self.learns("visual") or any(f not in self.images for f in frame_ids):
             return None
         images = torch.stack([self.images[f] for f in frame_ids])
@@ -344,9 +369,11 @@ class OnlineLearner:
             terms.append(photometric_loss(images, R_wb, t_wb, inv_depth, patch_uv, patch_frame,
                                           edge_patch, edge_dst, intrinsics, T_bc, r, zm))
         if self.cfg.visual_loss in ("match", "both") and target_uv is not None:
+            w = (solver_weight.detach().mean(-1) if self.cfg.match_weighting == "solver"
+                 and solver_weight is not None else None)
             terms.append(match_photometric_loss(images, patch_uv[edge_patch],
                                                 patch_frame[edge_patch], target_uv, edge_dst,
-                                                r, zm))
+                                                r, zm, w))
         if jittered_uv is not None:
             terms.append(match_photometric_loss(images, patch_uv[edge_patch],
                                                 patch_frame[edge_patch], jittered_uv, edge_dst,
@@ -358,11 +385,15 @@ class OnlineLearner:
             terms.append(self.cfg.confidence_anchor * confidence_drift)
         return self.visual.learn(sum(terms), self.cfg.visual_every, self.stats.visual_losses)
 
-    @staticmethod
-    def confidence_drift(conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
+    def confidence_drift(self, conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
         """Mean squared change of the confidences ``conf`` (E,2, with gradients) against the
-        :attr:`anchor`'s on the same edges: the term ``confidence_anchor`` weighs."""
-        return ((conf - anchor_conf.to(conf.dtype)) ** 2).mean()
+        :attr:`anchor`'s on the same edges: the term ``confidence_anchor`` weighs. With
+        ``confidence_anchor_mode: quantile`` both are sorted first, per axis: the
+        distribution of the confidences is held, which edge gets which is free."""
+        anchor_conf = anchor_conf.to(conf.dtype)
+        if self.cfg.confidence_anchor_mode == "quantile":
+            conf, anchor_conf = conf.sort(0).values, anchor_conf.sort(0).values
+        return ((conf - anchor_conf) ** 2).mean()
 
     def predict_bias(self, acc: torch.Tensor, gyro: torch.Tensor, mask: torch.Tensor,
                      prev_ba: torch.Tensor, prev_bg: torch.Tensor

@@ -87,10 +87,12 @@ def photometric_loss(
 def match_photometric_loss(
     images: torch.Tensor, src_uv: torch.Tensor, src_frame: torch.Tensor,
     target_uv: torch.Tensor, dst_frame: torch.Tensor, radius: int = 1, zero_mean: bool = True,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, int]:
     """The same patch difference at the front end's predicted targets (E,2) themselves, not at
     the solver's reprojection: a direct photometric check of each match (the patch moved
-    rigidly, as KLT assumes), differentiable in ``target_uv``."""
+    rigidly, as KLT assumes), differentiable in ``target_uv``. ``weight`` (E,), constants:
+    a weighted mean over the edges instead of the plain one."""
     off = patch_offsets(radius, dtype=target_uv.dtype).to(target_uv.device)
     n, E = off.shape[0], target_uv.shape[0]
     if E == 0:
@@ -99,14 +101,16 @@ def match_photometric_loss(
     dst = (target_uv[:, None, :] + off).reshape(-1, 2)
     ok = torch.ones(E * n, dtype=torch.bool, device=target_uv.device)
     return _patch_difference(images, src_frame.repeat_interleave(n), src,
-                             dst_frame.repeat_interleave(n), dst, ok, E, zero_mean)
+                             dst_frame.repeat_interleave(n), dst, ok, E, zero_mean, weight)
 
 
 def _patch_difference(images: torch.Tensor, src: torch.Tensor, src_uv: torch.Tensor,
                       dst: torch.Tensor, dst_uv: torch.Tensor, valid: torch.Tensor, E: int,
-                      zero_mean: bool) -> tuple[torch.Tensor, int]:
+                      zero_mean: bool, weight: torch.Tensor | None = None
+                      ) -> tuple[torch.Tensor, int]:
     """Mean |I_dst(dst_uv) - I_src(src_uv)| over the E patches (n pixels each, flattened)
-    valid and inside both images in every pixel; and how many patches that is."""
+    valid and inside both images in every pixel (weighted by ``weight`` (E,) when given); and
+    how many patches that is."""
     I_t, in_t = sample_bilinear(images, dst, dst_uv)
     I_s, in_s = sample_bilinear(images, src, src_uv.detach())
     n = I_t.shape[0] // E
@@ -117,4 +121,8 @@ def _patch_difference(images: torch.Tensor, src: torch.Tensor, src_uv: torch.Ten
     if zero_mean:
         I_t = I_t - I_t.mean(-1, keepdim=True)
         I_s = I_s - I_s.mean(-1, keepdim=True)
-    return (I_t - I_s).abs().mean(), int(ok.sum())
+    if weight is None:
+        return (I_t - I_s).abs().mean(), int(ok.sum())
+    w = weight.detach().to(I_t.dtype)[ok]
+    err = (I_t - I_s).abs().mean(-1)
+    return (w * err).sum() / w.sum().clamp_min(1e-12), int(ok.sum())

@@ -285,7 +285,7 @@ class VisualOdometry:
             self.learning.visual_feedback(g.frame_ids, R, t, d, g.patch_uv,
                                           g.patch_local_frame(), edges.patch, edges.dst_local,
                                           self.K, self.T_bc, target, self._jittered,
-                                          self._conf_drift)
+                                          self._conf_drift, w)
             t0 = self.times.add("learning", t0)
             R, t, d = R.detach(), t.detach(), d.detach()
         ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
@@ -310,7 +310,8 @@ class VisualOdometry:
         patches = PatchSet(g.patch_frame, g.patch_uv, g.inv_depth)
         if self._learns_visual():
             pred, target, conf, anchor_conf = self.frontend.predict_differentiable(
-                patches, edges.patch, edges.dst_id, edges.init_uv, self.learning.anchor)
+                patches, edges.patch, edges.dst_id, edges.init_uv, self.learning.anchor,
+                conf_head_only=self.learning.cfg.confidence_anchor_reach == "head")
             offsets = self.learning.start_offsets(len(edges))
             self._jittered = None if offsets is None else self.frontend.predict_jittered(
                 patches, edges.patch, edges.dst_id, edges.init_uv, offsets).double()
