@@ -102,21 +102,14 @@ class LearningConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.trust_bias_after <= 1:
             raise ConfigError(f"trust_bias_after must lie in [0, 1], got {self.trust_bias_after}")
-        if self.visual_params not in VISUAL_PARAMS:
-            raise ConfigError(f"visual_params must be one of {VISUAL_PARAMS}, got "
-                              f"{self.visual_params!r}")
-        if self.match_weighting not in MATCH_WEIGHTINGS:
-            raise ConfigError(f"match_weighting must be one of {MATCH_WEIGHTINGS}, got "
-                              f"{self.match_weighting!r}")
-        if self.confidence_anchor_reach not in ANCHOR_REACHES:
-            raise ConfigError(f"confidence_anchor_reach must be one of {ANCHOR_REACHES}, got "
-                              f"{self.confidence_anchor_reach!r}")
-        if self.confidence_anchor_mode not in ANCHOR_MODES:
-            raise ConfigError(f"confidence_anchor_mode must be one of {ANCHOR_MODES}, got "
-                              f"{self.confidence_anchor_mode!r}")
-        if self.visual_loss not in VISUAL_LOSSES:
-            raise ConfigError(f"visual_loss must be one of {VISUAL_LOSSES}, got "
-                              f"{self.visual_loss!r}")
+        for name, allowed in (("visual_params", VISUAL_PARAMS),
+                              ("match_weighting", MATCH_WEIGHTINGS),
+                              ("confidence_anchor_reach", ANCHOR_REACHES),
+                              ("confidence_anchor_mode", ANCHOR_MODES),
+                              ("visual_loss", VISUAL_LOSSES)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name} must be one of {allowed}, got "
+                                  f"{getattr(self, name)!r}")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
                 not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0:
             raise ConfigError("photometric_radius, image_blur_sigma, start_jitter_px and "
