@@ -178,6 +178,14 @@ class LearnedFrontend:
         self.image_size = (int(w), int(h))
         self.input_size = (max(16, 8 * round(w * f / 8)), max(16, 8 * round(h * f / 8)))
 
+    def _adopt_size(self, size: tuple[int, int]) -> bool:
+        """Take ``size`` (W, H) as the frames' size if none is set or no frame is stored (a
+        new sequence may have another size); whether it was taken."""
+        if self.image_size is None or (not len(self.store) and size != self.image_size):
+            self._set_image_size(size)
+            return True
+        return False
+
     def _scale(self) -> torch.Tensor:
         """Feature pixels per full-resolution pixel along (u, v)."""
         if self.image_size is None or self.input_size is None:
@@ -189,9 +197,7 @@ class LearnedFrontend:
         if image.ndim != 2 or image.dtype != np.uint8:
             raise ArgumentError(f"expected a grey uint8 image, got {image.dtype} {image.shape}")
         size = (image.shape[1], image.shape[0])
-        if self.image_size is None or (not len(self.store) and size != self.image_size):
-            self._set_image_size(size)  # a new sequence may have another size
-        elif size != self.image_size:
+        if not self._adopt_size(size) and size != self.image_size:
             raise ArgumentError(f"frame size {size} differs from {self.image_size}")
         if size != self.input_size:
             image = cv2.resize(image, self.input_size, interpolation=cv2.INTER_AREA)
@@ -208,9 +214,7 @@ class LearnedFrontend:
         the encoder to ONNX Runtime and run it once at the working size. Without this the
         first frame pays it (~1 s: importing onnx, the export, the first run), which a live
         camera cannot wait for; trackers call it before their loop."""
-        if self.image_size is None or (not len(self.store) and
-                                       tuple(image_size) != self.image_size):
-            self._set_image_size(tuple(image_size))
+        self._adopt_size(tuple(image_size))
         if self.encoder_runtime == "onnx":
             w, h = self.input_size
             with torch.no_grad():
@@ -396,7 +400,5 @@ class LearnedFrontend:
             frames = self.net.edge_frames(pf, edge_patch, dst, rank)
             anchor_conf = None if anchor is None else anchor(corr, ctx, edge_patch, *frames)[1]
         with torch.enable_grad():
-            u = self.net.update
-            x = u.messages(u.embed(corr, ctx), edge_patch, *frames)
-            delta, conf = u.delta(x), torch.sigmoid(u.conf(x.detach() if conf_head_only else x))
+            delta, conf = self.net.update(corr, ctx, edge_patch, *frames, conf_head_only)
         return (coords + delta) / s, conf, anchor_conf

@@ -190,10 +190,12 @@ class CorrespondencePredictor(nn.Module):
         nn.init.zeros_(self.delta[1].bias)
 
     def forward(self, corr: torch.Tensor, context: torch.Tensor, edge_patch: torch.Tensor,
-                edge_src: torch.Tensor, edge_dst: torch.Tensor
+                edge_src: torch.Tensor, edge_dst: torch.Tensor, conf_head_only: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``corr`` (E,corr_dim), ``context`` (E,context_dim) of each edge's patch; frame ids."""
-        return self.refine(self.embed(corr, context), edge_patch, edge_src, edge_dst)
+        """``corr`` (E,corr_dim), ``context`` (E,context_dim) of each edge's patch; frame ids.
+        ``conf_head_only``: see :meth:`refine`."""
+        return self.refine(self.embed(corr, context), edge_patch, edge_src, edge_dst,
+                           conf_head_only)
 
     def embed(self, corr: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """Each edge's own features (E,dim), before any message between edges: the part a
@@ -201,14 +203,11 @@ class CorrespondencePredictor(nn.Module):
         return self.norm(self.context(context) + self.corr_mlp(corr))
 
     def refine(self, x: torch.Tensor, edge_patch: torch.Tensor, edge_src: torch.Tensor,
-               edge_dst: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Messages between the edges of a patch and of a frame pair, then the heads."""
-        x = self.messages(x, edge_patch, edge_src, edge_dst)
-        return self.delta(x), torch.sigmoid(self.conf(x))
-
-    def messages(self, x: torch.Tensor, edge_patch: torch.Tensor, edge_src: torch.Tensor,
-                 edge_dst: torch.Tensor) -> torch.Tensor:
-        """The edges' features (E,dim) after the messages, before the two heads."""
+               edge_dst: torch.Tensor, conf_head_only: bool = False
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Messages between the edges of a patch and of a frame pair, then the heads. With
+        ``conf_head_only`` the confidences' gradient reaches the confidence layer alone (the
+        same values)."""
         ip, inx = neighbor_edges(edge_patch, edge_dst)
         e = x.shape[0]  # a missing neighbour (-1) reads the zero row appended at index e
         ip, inx = torch.where(ip < 0, e, ip), torch.where(inx < 0, e, inx)
@@ -218,4 +217,5 @@ class CorrespondencePredictor(nn.Module):
         x = x + self.agg_patch(x, edge_patch)
         pair = edge_src * (int(edge_dst.max().item()) + 1 if edge_dst.numel() else 1) + edge_dst
         x = x + self.agg_pair(x, pair)
-        return x + self.gate(x) * self.res(x)
+        x = x + self.gate(x) * self.res(x)
+        return self.delta(x), torch.sigmoid(self.conf(x.detach() if conf_head_only else x))
