@@ -32,7 +32,7 @@ from avio.geometry import se3
 from avio.geometry.projection import reproject
 from avio.learning.bias_net import BiasNet
 from avio.learning.checkpoint import default_weights_path, load_checkpoint, load_frontend
-from avio.learning.online import LearningConfig, OnlineLearner
+from avio.learning.online import LearningConfig, OnlineLearner, calibration_loss
 from avio.learning.photometric import (
     grey_image,
     match_photometric_loss,
@@ -292,6 +292,40 @@ def test_anchor_reaching_the_head_alone_moves_only_the_confidence_layer(plane: P
     grads = {k for k, p in net.update.named_parameters()
              if p.grad is not None and bool(p.grad.abs().sum() > 0)}
     assert grads and all(k.startswith("conf.") for k in grads)
+
+
+def test_confidence_target_labels_the_edges_the_solution_does_not_explain(plane: Path) -> None:
+    """``confidence_target``: at the true states the labels are exp(-|residual| / px), so a
+    target moved 6 px off gets a low label and the loss pushes its confidence down, while the
+    matches the states explain are pushed up; off by default, its scale must be positive."""
+    assert LearningConfig().confidence_target == 0.0
+    with pytest.raises(ConfigError, match="confidence_target_px"):
+        LearningConfig(confidence_target=1.0, confidence_target_px=0.0)
+    with pytest.raises(ConfigError, match="confidence_target"):
+        LearningConfig(confidence_target=-1.0)
+    pr = _plane_problem(plane)
+    true_uv, _ = reproject(pr["R"], pr["t"], pr["T_bc"], pr["K"], pr["uv"], pr["d"], pr["pf"],
+                           pr["ed"])
+    target = true_uv.clone()
+    target[0] += torch.tensor([6.0, 0.0], dtype=torch.float64)
+    conf = torch.full((len(target), 2), 0.5, dtype=torch.float64, requires_grad=True)
+    args = (pr["R"], pr["t"], pr["d"], pr["uv"], pr["pf"], pr["ep"], pr["ed"], pr["K"],
+            pr["T_bc"], 2.0)
+    loss, n = calibration_loss(conf, target, *args)
+    assert n == len(target)
+    loss.backward()
+    assert float(conf.grad[0, 0]) > 0  # label exp(-3) < 0.5: lower this confidence
+    assert float(conf.grad[0, 1]) < 0 and bool((conf.grad[1:] < 0).all())  # label ~1: raise
+    # the minimum is at the labels themselves
+    label = torch.exp(-(target - true_uv).abs() / 2.0).clamp(1e-6, 1 - 1e-6)
+    best, _ = calibration_loss(label, target, *args)
+    worse, _ = calibration_loss((label + 0.1).clamp(max=1 - 1e-6), target, *args)
+    assert float(best) < float(worse)
+    # states are constants: no gradient flows into them
+    R = pr["R"].clone().requires_grad_(True)
+    loss, _ = calibration_loss(conf, target, R, *args[1:])
+    loss.backward()
+    assert R.grad is None and conf.grad is not None
 
 
 def test_bilinear_sampling_interpolates_and_flags_outside() -> None:

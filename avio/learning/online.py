@@ -27,6 +27,7 @@ from torch import nn
 
 from avio.data.types import ImuNoise
 from avio.errors import ConfigError
+from avio.geometry.projection import reproject
 from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet
@@ -89,6 +90,14 @@ class LearningConfig:
     # weights of the edges (confidence ** power x robust weight, as constants), so that the
     # matches the solver trusts count and its outliers do not
     match_weighting: str = "none"
+    # Self-supervised confidence calibration (not in the paper; 0 = off): this weight times
+    # the pre-training's calibration term, the BCE of each confidence against
+    # exp(-|residual| / confidence_target_px) per axis, where the residual is the match's
+    # distance to its reprojection through the optimised states (constants) instead of to
+    # the ground truth. Edges the solution does not explain keep low confidences
+    # (docs/online_learning.md, "Self-supervised confidence target").
+    confidence_target: float = 0.0
+    confidence_target_px: float = 2.0
     max_grad_norm: float = 1.0  # gradient clipping of each step
     explode_factor: float = 20.0  # a loss above this x the running median is skipped
     rollback_after: int = 5  # consecutive bad steps before the weights roll back
@@ -97,7 +106,7 @@ class LearningConfig:
         if self.visual_every < 1 or self.imu_every < 1 or self.rollback_after < 1:
             raise ConfigError("visual_every, imu_every and rollback_after must be >= 1")
         for name in ("visual_lr", "imu_lr", "imu_lr_trusted", "max_grad_norm",
-                     "explode_factor"):
+                     "explode_factor", "confidence_target_px"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.trust_bias_after <= 1:
@@ -111,9 +120,10 @@ class LearningConfig:
                 raise ConfigError(f"{name} must be one of {allowed}, got "
                                   f"{getattr(self, name)!r}")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
-                not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0:
-            raise ConfigError("photometric_radius, image_blur_sigma, start_jitter_px and "
-                              "confidence_anchor must be >= 0")
+                not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0 or \
+                not self.confidence_target >= 0:
+            raise ConfigError("photometric_radius, image_blur_sigma, start_jitter_px, "
+                              "confidence_anchor and confidence_target must be >= 0")
 
 
 # The paper's schedule, and one that learns within a few CPU epochs (docs/online_learning.md).
@@ -249,6 +259,29 @@ class _GuardedOptimizer:
         self._good = self._snapshot()
 
 
+def calibration_loss(confidence: torch.Tensor, target_uv: torch.Tensor, R_wb: torch.Tensor,
+                     t_wb: torch.Tensor, inv_depth: torch.Tensor, patch_uv: torch.Tensor,
+                     patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                     intrinsics: torch.Tensor, T_bc: torch.Tensor, scale_px: float
+                     ) -> tuple[torch.Tensor, int]:
+    """Mean BCE of the confidences (E,2) against exp(-|r| / ``scale_px``), r the per-axis
+    residual of each target (E,2) to its reprojection through the states (all constants here),
+    over the edges in front of their target camera; and how many those are. The pre-training's
+    calibration term, with the optimised solution standing in for the ground truth."""
+    dt = R_wb.dtype
+    with torch.no_grad():
+        uv, front = reproject(R_wb.detach(), t_wb.detach(), T_bc.to(dt), intrinsics.to(dt),
+                              patch_uv[edge_patch].to(dt),
+                              inv_depth.detach()[edge_patch].clamp_min(1e-6),
+                              patch_frame[edge_patch], edge_dst)
+        ok = front & torch.isfinite(uv).all(-1)
+        label = torch.exp(-(target_uv.detach().to(dt) - uv).abs() / scale_px)[ok]
+    if not bool(ok.any()):
+        return confidence.sum() * 0.0, 0
+    conf = confidence[ok].to(dt).clamp(1e-6, 1 - 1e-6)
+    return torch.nn.functional.binary_cross_entropy(conf, label), int(ok.sum())
+
+
 def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:
     """The part of the predictor the visual loss updates (``visual_params``); with a head
     (``delta_head``, ``conf_head``) the rest is frozen (requires_grad off), so no gradient is
@@ -346,13 +379,15 @@ class OnlineLearner:
                         target_uv: torch.Tensor | None = None,
                         jittered_uv: torch.Tensor | None = None,
                         confidence_drift: torch.Tensor | None = None,
-                        solver_weight: torch.Tensor | None = None) -> float | None:
+                        solver_weight: torch.Tensor | None = None,
+                        confidence: torch.Tensor | None = None) -> float | None:
         """The visual loss of the differentiable window solution (frames in window order,
         ``patch_frame`` / ``edge_dst`` local) and / or of the predicted ``target_uv`` (E,2),
         as ``visual_loss`` says, plus the match loss of ``jittered_uv`` (E,2: the same edges
         predicted from jittered starts, see ``start_jitter_px``) and ``confidence_anchor``
         times ``confidence_drift``; accumulates its gradient, steps when due.
-        ``solver_weight`` (E,2): the solver's weights of the edges (``match_weighting``)."""
+        ``solver_weight`` (E,2): the solver's weights of the edges (``match_weighting``);
+        ``confidence`` (E,2, with gradients): the confidences ``confidence_target`` scores."""
         if not self.learns("visual") or any(f not in self.images for f in frame_ids):
             return None
         images = torch.stack([self.images[f] for f in frame_ids])
@@ -371,6 +406,11 @@ class OnlineLearner:
             terms.append(match_photometric_loss(images, patch_uv[edge_patch],
                                                 patch_frame[edge_patch], jittered_uv, edge_dst,
                                                 r, zm))
+        if self.cfg.confidence_target > 0 and confidence is not None and target_uv is not None:
+            loss, n = calibration_loss(confidence, target_uv, R_wb, t_wb, inv_depth, patch_uv,
+                                       patch_frame, edge_patch, edge_dst, intrinsics, T_bc,
+                                       self.cfg.confidence_target_px)
+            terms.append((self.cfg.confidence_target * loss, n))
         terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
         if not terms:
             return None

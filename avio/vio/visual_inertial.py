@@ -409,8 +409,8 @@ class VisualInertialOdometry(VisualOdometry):
             learning.visual_feedback(self.graph.frame_ids, sol.R_wb, sol.t_wb, sol.inv_depth,
                                      tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
                                      self.K, self.T_bc, tw.target_uv, self._jittered,
-                                     self._conf_drift, tw.weight)
-            self._grad_match = self._jittered = self._conf_drift = None
+                                     self._conf_drift, tw.weight, self._grad_conf)
+            self._grad_match = self._jittered = self._conf_drift = self._grad_conf = None
         if learning.learns("imu") and out.n_frames >= 2:
             prev = np.r_[0, np.arange(out.n_frames - 2)]  # keyframe before each interval's start
             states = (out.R_wb[:-1], out.t_wb[:-1], out.v_w[:-1], out.R_wb[1:], out.t_wb[1:],

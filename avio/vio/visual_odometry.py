@@ -162,6 +162,7 @@ class VisualOdometry:
         # the same edges predicted from jittered starts (LearningConfig.start_jitter_px)
         self._jittered: torch.Tensor | None = None
         self._conf_drift: torch.Tensor | None = None  # the confidence anchor's term
+        self._grad_conf: torch.Tensor | None = None  # the match's confidences (E,2), with grads
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -285,7 +286,7 @@ class VisualOdometry:
             self.learning.visual_feedback(g.frame_ids, R, t, d, g.patch_uv,
                                           g.patch_local_frame(), edges.patch, edges.dst_local,
                                           self.K, self.T_bc, target, self._jittered,
-                                          self._conf_drift, w)
+                                          self._conf_drift, w, self._grad_conf)
             t0 = self.times.add("learning", t0)
             R, t, d = R.detach(), t.detach(), d.detach()
         ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
@@ -301,7 +302,7 @@ class VisualOdometry:
         """Edges of the window, the front end's prediction on them and the solver weights
         (confidence ** power, Huber-reweighted); None without edges."""
         g, cfg = self.graph, self.cfg
-        self._grad_match = self._jittered = self._conf_drift = None
+        self._grad_match = self._jittered = self._conf_drift = self._grad_conf = None
         t0 = time.perf_counter()
         edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
         t0 = self.times.add("edges", t0)
@@ -325,6 +326,7 @@ class VisualOdometry:
         weight = pred.confidence.double() ** self.confidence_power * robust
         if self._learns_visual():
             self._grad_match = (target.double(), conf.double() ** self.confidence_power * robust)
+            self._grad_conf = conf
         return edges, pred, weight
 
     def _learns_visual(self) -> bool:
