@@ -148,6 +148,30 @@ def test_start_jitter_replay_offsets_and_gradients(plane: Path) -> None:
     assert all(p.grad is None for p in net.fnet.parameters())
 
 
+def test_visual_loss_none_learns_from_the_replay_alone(plane: Path) -> None:
+    """``visual_loss: none``: the predicted targets are not scored, only the start-jitter
+    replay is; without a replay (or confidence target) the config is refused."""
+    with pytest.raises(ConfigError, match="visual_loss none"):
+        LearningConfig(visual_loss="none")
+    pr = _plane_problem(plane)
+    net = load_frontend(default_weights_path())
+    cfg = LearningConfig(visual_loss="none", start_jitter_px=2.0, visual_every=1000)
+    learner = OnlineLearner(net.update, None, config=cfg)
+    learner.start(("visual",))
+    for i in range(2):
+        learner.add_image(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
+    true_uv, _ = reproject(pr["R"], pr["t"], pr["T_bc"], pr["K"], pr["uv"], pr["d"], pr["pf"],
+                           pr["ed"])
+    target = (true_uv + 0.5).requires_grad_(True)
+    jittered = (true_uv + 1.0).requires_grad_(True)
+    args = ([0, 1], pr["R"], pr["t"], pr["d"], pr["uv"], pr["pf"], pr["ep"], pr["ed"], pr["K"],
+            pr["T_bc"], target)
+    assert learner.visual_feedback(*args) is None  # no replay this frame: nothing scored
+    value = learner.visual_feedback(*args, jittered)
+    assert value is not None and value > 0
+    assert target.grad is None and float(jittered.grad.abs().sum()) > 0
+
+
 @pytest.mark.parametrize("head", ["delta", "conf"])
 def test_head_learning_steps_only_its_head(plane: Path, head: str) -> None:
     """visual_params='delta_head' (match loss): only the last flow layer gets gradients and
@@ -214,12 +238,12 @@ def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
                                                             learner.anchor)
         return learner.confidence_drift(conf, anchor_conf)
 
-    assert float(drift()) < 1e-12
+    assert float(drift().detach()) < 1e-12
     with torch.no_grad():
         for p in net.update.parameters():
             p.add_(0.05 * torch.randn_like(p))
     moved = drift()
-    assert float(moved) > 1e-6 and moved.requires_grad
+    assert float(moved.detach()) > 1e-6 and moved.requires_grad
     opt = torch.optim.Adam(net.update.parameters(), lr=1e-3)
     for _ in range(20):
         opt.zero_grad()
@@ -227,7 +251,7 @@ def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
         loss.backward()
         opt.step()
     assert all(p.grad is None for p in net.fnet.parameters())
-    assert float(drift()) < 0.5 * float(moved)
+    assert float(drift().detach()) < 0.5 * float(moved.detach())
 
 
 def test_quantile_anchor_holds_the_distribution_not_the_edges() -> None:

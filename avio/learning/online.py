@@ -36,7 +36,7 @@ from avio.learning.photometric import grey_image, match_photometric_loss, photom
 log = logging.getLogger(__name__)
 
 MODULES = ("visual", "imu")
-VISUAL_LOSSES = ("ba", "match", "both")
+VISUAL_LOSSES = ("ba", "match", "both", "none")
 VISUAL_PARAMS = ("all", "delta_head", "conf_head")
 ANCHOR_MODES = ("edge", "quantile")
 ANCHOR_REACHES = ("all", "head")
@@ -57,7 +57,8 @@ class LearningConfig:
     trust_bias_after: float = 0.5
     # what the visual loss scores: "ba" the reprojection through the optimised states (the
     # paper's Eq. 13-14, through the two GN iterations), "match" the predicted targets
-    # themselves, "both" their sum (docs/online_learning.md compares them)
+    # themselves, "both" their sum (docs/online_learning.md compares them), "none" neither
+    # (only the start-jitter replay and the confidence target, when on, learn)
     visual_loss: str = "ba"
     photometric_radius: int = 1  # patch (2r+1)^2 pixels
     photometric_zero_mean: bool = True
@@ -119,6 +120,10 @@ class LearningConfig:
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {allowed}, got "
                                   f"{getattr(self, name)!r}")
+        if self.visual_loss == "none" and not (self.start_jitter_px > 0
+                                                or self.confidence_target > 0):
+            raise ConfigError("visual_loss none needs start_jitter_px or confidence_target > 0 "
+                              "(otherwise the visual predictor has nothing to learn from)")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
                 not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0 or \
                 not self.confidence_target >= 0:
