@@ -286,7 +286,7 @@ def test_solver_weighted_match_loss_ignores_edges_the_solver_does_not_trust(plan
     args = (pr["images"], pr["uv"], pr["pf"], uv, pr["ed"])
     plain, n = match_photometric_loss(*args)
     same, _ = match_photometric_loss(*args, weight=torch.full((len(uv),), 3.0))
-    assert n > 20 and float(same) == pytest.approx(float(plain), rel=1e-12)
+    assert n > 20 and float(same.detach()) == pytest.approx(float(plain.detach()), rel=1e-12)
     w = torch.ones(len(uv), dtype=torch.float64)
     w[0] = 0.0
     loss, _ = match_photometric_loss(*args, weight=w)
