@@ -219,3 +219,15 @@ class CorrespondencePredictor(nn.Module):
         x = x + self.agg_pair(x, pair)
         x = x + self.gate(x) * self.res(x)
         return self.delta(x), torch.sigmoid(self.conf(x.detach() if conf_head_only else x))
+
+
+def calibration_bce(confidence: torch.Tensor, error: torch.Tensor, scale_px: float,
+                    mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean BCE of the confidences (E,2) against exp(-|error| / ``scale_px``) per axis (the
+    error a constant), over the edges (weighted by ``mask`` (E,) when given): the confidence
+    head's calibration target. Pre-training scores it against the true error, online learning
+    against the residual to the optimised solution."""
+    target = torch.exp(-error.detach().abs() / scale_px)
+    bce = nn.functional.binary_cross_entropy(confidence.clamp(1e-6, 1 - 1e-6), target,
+                                             reduction="none").mean(-1)
+    return bce.mean() if mask is None else (bce * mask).sum() / mask.sum()

@@ -31,6 +31,7 @@ from avio.geometry.projection import reproject
 from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet
+from avio.learning.correspondence import calibration_bce
 from avio.learning.photometric import grey_image, match_photometric_loss, photometric_loss
 
 log = logging.getLogger(__name__)
@@ -96,7 +97,7 @@ class LearningConfig:
     # exp(-|residual| / confidence_target_px) per axis, where the residual is the match's
     # distance to its reprojection through the optimised states (constants) instead of to
     # the ground truth. Edges the solution does not explain keep low confidences
-    # (docs/online_learning.md, "Self-supervised confidence target").
+    # (docs/online_learning.md, "What limits the remedies", 3).
     confidence_target: float = 0.0
     confidence_target_px: float = 2.0
     max_grad_norm: float = 1.0  # gradient clipping of each step
@@ -269,10 +270,10 @@ def calibration_loss(confidence: torch.Tensor, target_uv: torch.Tensor, R_wb: to
                      patch_frame: torch.Tensor, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                      intrinsics: torch.Tensor, T_bc: torch.Tensor, scale_px: float
                      ) -> tuple[torch.Tensor, int]:
-    """Mean BCE of the confidences (E,2) against exp(-|r| / ``scale_px``), r the per-axis
-    residual of each target (E,2) to its reprojection through the states (all constants here),
-    over the edges in front of their target camera; and how many those are. The pre-training's
-    calibration term, with the optimised solution standing in for the ground truth."""
+    """The pre-training's calibration term (:func:`calibration_bce`) with the optimised
+    solution standing in for the ground truth: r, each target's (E,2) residual to its
+    reprojection through the states (all constants here), over the edges in front of their
+    target camera; and how many those are."""
     dt = R_wb.dtype
     with torch.no_grad():
         uv, front = reproject(R_wb.detach(), t_wb.detach(), T_bc.to(dt), intrinsics.to(dt),
@@ -280,11 +281,10 @@ def calibration_loss(confidence: torch.Tensor, target_uv: torch.Tensor, R_wb: to
                               inv_depth.detach()[edge_patch].clamp_min(1e-6),
                               patch_frame[edge_patch], edge_dst)
         ok = front & torch.isfinite(uv).all(-1)
-        label = torch.exp(-(target_uv.detach().to(dt) - uv).abs() / scale_px)[ok]
     if not bool(ok.any()):
         return confidence.sum() * 0.0, 0
-    conf = confidence[ok].to(dt).clamp(1e-6, 1 - 1e-6)
-    return torch.nn.functional.binary_cross_entropy(conf, label), int(ok.sum())
+    residual = target_uv.detach().to(dt)[ok] - uv[ok]
+    return calibration_bce(confidence[ok].to(dt), residual, scale_px), int(ok.sum())
 
 
 def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import torch
 import torch.distributed as dist
-import torch.nn.functional as fn
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.tensorboard import SummaryWriter
@@ -39,6 +38,7 @@ from avio.learning.checkpoint import (
     read_metadata,
     save_checkpoint,
 )
+from avio.learning.correspondence import calibration_bce
 from avio.learning.edge_problem import TrainSettings, build_problem
 from avio.learning.encoder import STRIDE, normalize_image
 from avio.learning.flow_data import Clip, ClipDataset, find_sequences
@@ -112,9 +112,7 @@ class PretrainObjective(nn.Module):
             epe = err.norm(dim=-1)
             # clamped: an edge driven far off by a diverged solve must not dominate the loss
             loss_flow = (epe.clamp(max=st.loss_clamp_px) * mf).sum() / mf.sum()
-            conf_target = torch.exp(-err.detach().abs() / 2.0)
-            loss_conf = (fn.binary_cross_entropy(conf.clamp(1e-6, 1 - 1e-6), conf_target,
-                                                reduction="none").mean(-1) * mf).sum() / mf.sum()
+            loss_conf = calibration_bce(conf, err, 2.0, mf)
             loss = loss_flow + st.conf_weight * loss_conf
             if st.use_ba:
                 wgt = conf * mf[:, None]
