@@ -401,16 +401,17 @@ class VisualInertialOdometry(VisualOdometry):
         iterations from the same start on the matches with gradients, and the IMU loss of the
         optimised states with the bias re-predicted from the previous VIBA biases."""
         learning = self.learning
-        if self._grad_match is not None:
+        m = self._grad
+        if m is not None:
             cfg = dataclasses.replace(self.solve_cfg, iters=iters)
             tw = TorchWindow.from_window(window, random_walk=cfg.mode == "random_walk")
-            tw.target_uv, tw.weight = self._grad_match
+            tw.target_uv, tw.weight = m.target, m.weight
             sol = window_gauss_newton(tw, cfg)
             learning.visual_feedback(self.graph.frame_ids, sol.R_wb, sol.t_wb, sol.inv_depth,
                                      tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
-                                     self.K, self.T_bc, tw.target_uv, self._jittered,
-                                     self._conf_drift, tw.weight, self._grad_conf)
-            self._grad_match = self._jittered = self._conf_drift = self._grad_conf = None
+                                     self.K, self.T_bc, tw.target_uv, m.jittered,
+                                     m.conf_drift, tw.weight, m.confidence)
+            self._grad = None
         if learning.learns("imu") and out.n_frames >= 2:
             prev = np.r_[0, np.arange(out.n_frames - 2)]  # keyframe before each interval's start
             states = (out.R_wb[:-1], out.t_wb[:-1], out.v_w[:-1], out.R_wb[1:], out.t_wb[1:],

@@ -132,6 +132,18 @@ class EdgeLog:
                 for f in dataclasses.fields(self) if f.name != "every"}
 
 
+@dataclass
+class LearningMatch:
+    """One round's matches with gradients into the front end, kept for the learner until the
+    round's solve: what :meth:`OnlineLearner.visual_feedback` scores."""
+
+    target: torch.Tensor  # (E,2) float64 targets
+    weight: torch.Tensor  # (E,2) the solver's weights, confidence ** power x robust weight
+    confidence: torch.Tensor  # (E,2) the predictor's confidences (confidence_target)
+    jittered: torch.Tensor | None  # the same edges from jittered starts (start_jitter_px)
+    conf_drift: torch.Tensor | None  # the confidence anchor's term (confidence_anchor)
+
+
 class VisualOdometry:
     """Feeds undistorted frames through a :class:`Frontend` and the visual window solver.
 
@@ -157,12 +169,8 @@ class VisualOdometry:
         self.confidence_power = (self.cfg.confidence_power if self.cfg.confidence_power is not None
                                  else frontend.confidence_power)
         self.learning = learning
-        # (target_uv, weight) of the last match with gradients into the front end (learning)
-        self._grad_match: tuple[torch.Tensor, torch.Tensor] | None = None
-        # the same edges predicted from jittered starts (LearningConfig.start_jitter_px)
-        self._jittered: torch.Tensor | None = None
-        self._conf_drift: torch.Tensor | None = None  # the confidence anchor's term
-        self._grad_conf: torch.Tensor | None = None  # the match's confidences (E,2), with grads
+        # this round's matches with gradients into the front end (learning), else None
+        self._grad: LearningMatch | None = None
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -274,19 +282,19 @@ class VisualOdometry:
             return None
         edges, pred, weight = matched
         t0 = time.perf_counter()
-        target, w = (pred.target_uv.double(), weight) if self._grad_match is None \
-            else self._grad_match
+        m = self._grad
+        target, w = (pred.target_uv.double(), weight) if m is None else (m.target, m.weight)
         R, t, d = visual_gauss_newton(
             g.R, g.t, g.inv_depth, g.patch_uv, g.patch_local_frame(), edges.patch,
             edges.dst_local, target, w, self.K,
             self.T_bc, n_fixed=min(n_fixed, len(g) - 1), iters=cfg.ba_iters,
             damping=cfg.damping, image_size=self.size)
-        if self._grad_match is not None:  # the solve itself is the differentiable replica
+        if m is not None:  # the solve itself is the differentiable replica
             t0 = self.times.add("solver", t0)
             self.learning.visual_feedback(g.frame_ids, R, t, d, g.patch_uv,
                                           g.patch_local_frame(), edges.patch, edges.dst_local,
-                                          self.K, self.T_bc, target, self._jittered,
-                                          self._conf_drift, w, self._grad_conf)
+                                          self.K, self.T_bc, target, m.jittered,
+                                          m.conf_drift, w, m.confidence)
             t0 = self.times.add("learning", t0)
             R, t, d = R.detach(), t.detach(), d.detach()
         ok = torch.isfinite(R).all() and torch.isfinite(t).all() and torch.isfinite(d).all()
@@ -302,7 +310,7 @@ class VisualOdometry:
         """Edges of the window, the front end's prediction on them and the solver weights
         (confidence ** power, Huber-reweighted); None without edges."""
         g, cfg = self.graph, self.cfg
-        self._grad_match = self._jittered = self._conf_drift = self._grad_conf = None
+        self._grad = None
         t0 = time.perf_counter()
         edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
         t0 = self.times.add("edges", t0)
@@ -314,10 +322,10 @@ class VisualOdometry:
                 patches, edges.patch, edges.dst_id, edges.init_uv, self.learning.anchor,
                 conf_head_only=self.learning.cfg.confidence_anchor_reach == "head")
             offsets = self.learning.start_offsets(len(edges))
-            self._jittered = None if offsets is None else self.frontend.predict_jittered(
+            jittered = None if offsets is None else self.frontend.predict_jittered(
                 patches, edges.patch, edges.dst_id, edges.init_uv, offsets).double()
-            if anchor_conf is not None:
-                self._conf_drift = self.learning.confidence_drift(conf, anchor_conf)
+            drift = (None if anchor_conf is None
+                     else self.learning.confidence_drift(conf, anchor_conf))
         else:
             pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         self.times.add("frontend", t0)
@@ -325,8 +333,9 @@ class VisualOdometry:
                   if cfg.robust else 1.0)
         weight = pred.confidence.double() ** self.confidence_power * robust
         if self._learns_visual():
-            self._grad_match = (target.double(), conf.double() ** self.confidence_power * robust)
-            self._grad_conf = conf
+            self._grad = LearningMatch(target.double(),
+                                       conf.double() ** self.confidence_power * robust, conf,
+                                       jittered, drift)
         return edges, pred, weight
 
     def _learns_visual(self) -> bool:
