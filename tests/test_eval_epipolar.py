@@ -3,13 +3,22 @@ the line, and the summary's frame-time and baseline filters."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
+import torch
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from avio.data.sequence import open_sequence
+from avio.data.synthetic.generate import generate_sequence
 from avio.data.types import GroundTruth
-from avio.eval.epipolar import epipolar_distances, epipolar_summary
+from avio.errors import ArgumentError
+from avio.eval.epipolar import epipolar_distances, epipolar_summary, pair_epipolar
+from avio.frontend.edges import EdgeSet, PatchSet
+from avio.frontend.oracle import OracleFrontend
 
 K = np.array([[460.0, 0.0, 370.0], [0.0, 455.0, 245.0], [0.0, 0.0, 1.0]])
 
@@ -95,3 +104,44 @@ def test_summary_without_usable_matches_says_so() -> None:
            for k in ("at_id", "src_id", "dst_id", "src_uv", "dst_uv", "confidence")}
     out = epipolar_summary(log, np.array([0, 10], dtype=np.int64), gt, K, np.eye(4), "gt.csv")
     assert out["matches"] == 0 and out["matches_used"] == 0 and "median_px" not in out
+
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """4 s of the EuRoC-like room at 376x240 (at rest for ~1.8 s, then moving), with depth."""
+    out = tmp_path_factory.mktemp("pairs") / "room"
+    generate_sequence(out, "euroc_like", 4.0, seed=21, progress=False, width=376, height=240)
+    return out
+
+
+class _Echo(OracleFrontend):
+    """Returns every start as its match: the front end the two-frame check must not reward."""
+
+    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                init_uv: torch.Tensor) -> EdgeSet:
+        exact = super().predict(patches, edge_patch, edge_dst, init_uv)
+        return EdgeSet(patches, edge_patch, edge_dst, init_uv, init_uv.clone(), exact.confidence)
+
+
+def test_pair_check_scores_exact_matches_near_zero_and_echoes_high(moving: Path) -> None:
+    """Exact matches lie on their epipolar lines; a front end that returns its (zero-flow)
+    start is far off them, whatever its confidence."""
+    with open_sequence(moving, start=40) as seq:
+        kw = {"gaps": (1, 4), "stride": 8, "patches": 24, "calls": 2}
+        exact = pair_epipolar(seq, OracleFrontend(seq), **kw)
+        echo = pair_epipolar(seq, _Echo(seq), **kw)
+    for g in ("1", "4"):
+        assert exact["gaps"][g]["matches_used"] > 50
+        assert exact["gaps"][g]["median_px"] < 0.05
+        assert echo["gaps"][g]["median_px"] > 10 * max(exact["gaps"][g]["median_px"], 0.05)
+    assert echo["gaps"]["4"]["median_px"] > echo["gaps"]["1"]["median_px"]  # more motion
+
+
+def test_pair_check_refuses_a_sequence_without_ground_truth(moving: Path) -> None:
+    with open_sequence(moving) as seq:
+        frontend = OracleFrontend(seq)
+        with pytest.raises(ArgumentError, match=">= 1"):
+            pair_epipolar(seq, frontend, gaps=())
+        seq.groundtruth = None
+        with pytest.raises(ArgumentError, match="no ground truth"):
+            pair_epipolar(seq, frontend)

@@ -4,6 +4,7 @@ starts and stops mid-sequence while tracking goes on, and a killed run resumes."
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -24,7 +25,7 @@ from avio.data import open_sequence
 from avio.data.synthetic import generate_sequence
 from avio.data.types import ImuNoise
 from avio.errors import ConfigError
-from avio.eval.adaptation import AdaptConfig, summarize_ablation
+from avio.eval.adaptation import AdaptConfig, _write_ablation, summarize_ablation
 from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
@@ -556,6 +557,26 @@ def test_ablation_summary_medians_and_improvements() -> None:
     assert s["V_AD+I_AD"]["improvement_pct"] == pytest.approx(25.0)
     assert s["V_AD (VO)"]["metric"] == "ate_sim3_m"
     assert s["V_AD (VO)"]["improvement_pct"] == pytest.approx(50.0)
+
+
+def test_ablation_files_carry_the_two_frame_check(tmp_path: Path) -> None:
+    """``ablation.md`` / ``.json`` get the two-frame epipolar check of both predictors when it
+    was run, and stay as they were without it."""
+    runs = [{"sequence": "s", "method": "V_PT+I_RW", "trial": 0, "mode": "vio",
+             "ate_se3_m": 0.1, "ate_sim3_m": 0.1, "epipolar_median_px": 1.0, "fps": 1.0}]
+    gaps = lambda a, b: {"gaps": {"1": {"matches_used": 5, "median_px": a},  # noqa: E731
+                                  "4": {"matches_used": 0} if b is None else
+                                  {"matches_used": 5, "median_px": b}}}
+    doc = _write_ablation(tmp_path, runs, {"s": {"V_PT": gaps(0.6, 2.5), "V_AD": gaps(0.8, None)}})
+    md = (tmp_path / "ablation.md").read_text()
+    assert "| sequence | predictor | gap 1 | gap 4 |" in md
+    assert "| s | V_PT | 0.60 | 2.50 |" in md and "| s | V_AD | 0.80 | - |" in md
+    saved = json.loads((tmp_path / "ablation.json").read_text())
+    assert saved["pair_epipolar"]["s"]["V_AD"]["gaps"]["1"]["median_px"] == 0.8
+    assert doc["pair_epipolar"] == saved["pair_epipolar"]
+    _write_ablation(tmp_path, runs)
+    assert "predictor" not in (tmp_path / "ablation.md").read_text()
+    assert "pair_epipolar" not in json.loads((tmp_path / "ablation.json").read_text())
 
 
 def test_a_checkpoint_that_cannot_be_written_keeps_the_old_one(tmp_path: Path,

@@ -26,6 +26,7 @@ import numpy as np
 from avio.config_io import config_to_dict
 from avio.data.sequence import Sequence, open_sequence
 from avio.errors import ConfigError, DataError
+from avio.eval.epipolar import pair_epipolar
 from avio.eval.odometry import evaluate_run, save_trajectory
 from avio.eval.trajectory import Trajectory, read_tum
 from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
@@ -404,7 +405,14 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 log.info("ablation %s %s trial %d: SE(3) %s m, Sim(3) %s m", name, method,
                          trial, _fmt(row["ate_se3_m"]), _fmt(row["ate_sim3_m"]))
                 _write_ablation(out, runs)
-    return _write_ablation(out, runs)
+    pairs = {}
+    for s in seqs:
+        with open_sequence(s, calib=calib) as seq:
+            if seq.groundtruth is not None:
+                pairs[Path(s).name] = {
+                    v: pair_epipolar(seq, LearnedFrontend(net=pr.net, edge_reuse_px=0.0))
+                    for v, pr in (("V_PT", pt), ("V_AD", ad))}
+    return _write_ablation(out, runs, pairs)
 
 
 def summarize_ablation(runs: list[dict]) -> dict:
@@ -435,10 +443,12 @@ def summarize_ablation(runs: list[dict]) -> dict:
     return summary
 
 
-def _write_ablation(out: Path, runs: list[dict]) -> dict:
-    """``ablation.json`` (runs + summary) and ``ablation.md``, atomically."""
+def _write_ablation(out: Path, runs: list[dict], pairs: dict | None = None) -> dict:
+    """``ablation.json`` (runs + summary, and with ``pairs`` the two-frame epipolar check of
+    each visual predictor: {sequence: {V_PT|V_AD: :func:`pair_epipolar`}}) and ``ablation.md``,
+    atomically."""
     summary = summarize_ablation(runs)
-    doc = {"runs": runs, "summary": summary}
+    doc = {"runs": runs, "summary": summary} | ({"pair_epipolar": pairs} if pairs else {})
     atomic_write_text(out / "ablation.json", json.dumps(doc, indent=2) + "\n")
     seqs = list(summary)
     lines = ["| method | " + " | ".join(seqs) + " |", "|---" * (len(seqs) + 1) + "|"]
@@ -459,5 +469,25 @@ def _write_ablation(out: Path, runs: list[dict]) -> dict:
             "Sim(3) for the visual-only (VO) rows; in brackets the improvement over the "
             "pre-trained baseline of the same mode (V_PT+I_RW, V_PT (VO)); epi = median "
             "epipolar error of the matches the solver used.")
-    atomic_write_text(out / "ablation.md", "\n".join(lines) + "\n\n" + note + "\n")
+    atomic_write_text(out / "ablation.md", "\n".join(lines) + "\n\n" + note + "\n"
+                      + _pairs_markdown(pairs or {}))
     return doc
+
+
+def _pairs_markdown(pairs: dict) -> str:
+    """The two-frame epipolar check as a table: median px per frame gap, each predictor."""
+    if not pairs:
+        return ""
+    gaps = list(next(iter(next(iter(pairs.values())).values()))["gaps"])
+    lines = ["", "| sequence | predictor | " + " | ".join(f"gap {g}" for g in gaps) + " |",
+             "|---|---|" + "---|" * len(gaps)]
+    for seq, by in pairs.items():
+        for v, r in by.items():
+            cells = [f"{g['median_px']:.2f}" if g.get("matches_used") else "-"
+                     for g in r["gaps"].values()]
+            lines.append(f"| {seq} | {v} | " + " | ".join(cells) + " |")
+    note = ("Two-frame check (`avio.eval.epipolar.pair_epipolar`): median epipolar error in px "
+            "of each visual predictor's matches on frame pairs (i, i + gap), started at the "
+            "source pixel rather than at a tracker's prediction, so that a predictor which "
+            "echoes its start cannot score better.")
+    return "\n".join(lines) + "\n\n" + note + "\n"

@@ -12,13 +12,21 @@ end, so the numbers compare front ends on the same sequence rather than measure 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
 from scipy.stats import spearmanr
 
 from avio.data.pose_interp import interpolate_poses
 from avio.data.types import GroundTruth
+from avio.errors import ArgumentError
+from avio.frontend.edges import PatchSet
 from avio.geometry.so3_np import hat
+
+if TYPE_CHECKING:
+    from avio.data.sequence import Sequence
+    from avio.frontend.edges import Frontend
 
 
 def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndarray,
@@ -89,3 +97,63 @@ def epipolar_summary(log: dict[str, np.ndarray], frame_t_ns: np.ndarray, gt: Gro
     conf = log["confidence"][keep].astype(np.float64)
     fresh = dst[keep] == log["at_id"][keep]
     return out | _stats(err, conf) | {"fresh": _stats(err[fresh], conf[fresh])}
+
+
+def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1, 2, 4),
+                  stride: int = 5, patches: int = 96, calls: int = 4, seed: int = 0,
+                  min_baseline_m: float = 0.01) -> dict:
+    """Epipolar errors (:func:`_stats` per frame gap) of a front end's matches on frame pairs
+    (i, i + gap), i every ``stride`` frames, with every start at the source pixel (zero flow)
+    and ``calls`` predictions, each started at the last one's targets.
+
+    Unlike :func:`epipolar_summary`, no tracker hands the front end its starts. In tracking
+    the start is the reprojection through the current estimate, which lies near the true
+    epipolar line, so a front end that moves its targets less toward the image evidence scores
+    better there (docs/online_learning.md); here every front end starts alike. Pass a learned
+    front end without edge reuse (``edge_reuse_px=0``): each call must read fresh features."""
+    if not gaps or min(gaps) < 1 or stride < 1 or patches < 1 or calls < 1:
+        raise ArgumentError("gaps, stride, patches and calls must be >= 1")
+    gt = seq.groundtruth
+    if gt is None:
+        raise ArgumentError(f"{seq.path}: no ground truth; the epipolar check needs its poses")
+    t_ns = seq.frame_times_ns
+    inside = np.nonzero((t_ns >= gt.t_ns[0]) & (t_ns <= gt.t_ns[-1]))[0]
+    R_wc = np.zeros((len(t_ns), 3, 3))
+    p_wc = np.zeros((len(t_ns), 3))
+    if inside.size:
+        R_wb, p_wb = interpolate_poses(gt.t_ns, gt.R_wb, gt.p_wb, t_ns[inside],
+                                       Path(seq.groundtruth_path or seq.path))
+        R_wc[inside] = R_wb @ seq.T_bc[:3, :3]
+        p_wc[inside] = p_wb + R_wb @ seq.T_bc[:3, 3]
+    ok = np.zeros(len(t_ns), bool)
+    ok[inside] = True
+    gen = torch.Generator().manual_seed(seed)
+    found: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {g: [] for g in gaps}
+    K = seq.camera.K
+    for i in range(0, len(t_ns) - max(gaps), stride):
+        ids = sorted({i, *(i + g for g in gaps)})
+        for f in ids:
+            frontend.add_frame(f, seq.image(f))
+        uv = frontend.select_patches(i, patches, gen).double()
+        n = len(uv)
+        src = PatchSet(torch.full((n,), i, dtype=torch.long), uv,
+                       torch.ones(n, dtype=torch.float64))
+        for g in gaps:
+            j = i + g
+            if not (ok[i] and ok[j]) or np.linalg.norm(p_wc[i] - p_wc[j]) < min_baseline_m:
+                continue
+            target = uv.clone()
+            for _ in range(calls):
+                pred = frontend.predict(src, torch.arange(n), torch.full((n,), j), target)
+                target = pred.target_uv.double()
+            err = epipolar_distances(uv.numpy(), target.numpy(), R_wc[[i] * n], p_wc[[i] * n],
+                                     R_wc[[j] * n], p_wc[[j] * n], K)
+            found[g].append((err, pred.confidence.double().mean(-1).numpy()))
+        for f in ids:
+            frontend.remove_frame(f)
+    out: dict = {"gaps": {}, "calls": calls, "stride": stride, "patches": patches}
+    for g, parts in found.items():
+        err = np.concatenate([e for e, _ in parts]) if parts else np.zeros(0)
+        conf = np.concatenate([c for _, c in parts]) if parts else np.zeros(0)
+        out["gaps"][str(g)] = _stats(err, conf)
+    return out
