@@ -409,6 +409,8 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     for s in seqs:
         with open_sequence(s, calib=calib) as seq:
             if seq.groundtruth is not None:
+                log.info("ablation %s: two-frame epipolar check of both visual predictors",
+                         Path(s).name)
                 pairs[Path(s).name] = {
                     v: pair_epipolar(seq, LearnedFrontend(net=pr.net, edge_reuse_px=0.0))
                     for v, pr in (("V_PT", pt), ("V_AD", ad))}
