@@ -16,9 +16,10 @@ from avio.data.sequence import open_sequence
 from avio.data.synthetic.generate import generate_sequence
 from avio.data.types import GroundTruth
 from avio.errors import ArgumentError
-from avio.eval.epipolar import epipolar_distances, epipolar_summary, pair_epipolar
+from avio.eval.epipolar import depth_targets, epipolar_distances, epipolar_summary, pair_epipolar
 from avio.frontend.edges import EdgeSet, PatchSet
 from avio.frontend.oracle import OracleFrontend
+from avio.geometry.projection import reproject
 
 K = np.array([[460.0, 0.0, 370.0], [0.0, 455.0, 245.0], [0.0, 0.0, 1.0]])
 
@@ -123,6 +124,26 @@ class _Echo(OracleFrontend):
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, init_uv.clone(), exact.confidence)
 
 
+class _Along(OracleFrontend):
+    """Moves every exact match ``shift`` px along its epipolar line (toward the image of the
+    source ray's far end): an error the epipolar distance cannot see."""
+
+    def __init__(self, seq: object, shift: float) -> None:
+        super().__init__(seq)
+        self.shift = shift
+
+    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                init_uv: torch.Tensor) -> EdgeSet:
+        exact = super().predict(patches, edge_patch, edge_dst, init_uv)
+        far = torch.full((len(edge_patch),), 1e-6, dtype=torch.float64)
+        end, _ = reproject(self.R, self.t, self.T_bc, self.K, patches.uv[edge_patch].double(),
+                           far, patches.frame[edge_patch], edge_dst)
+        d = end - exact.target_uv.double()
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        return EdgeSet(patches, edge_patch, edge_dst, init_uv,
+                       (exact.target_uv + self.shift * d).to(init_uv.dtype), exact.confidence)
+
+
 def test_pair_check_scores_exact_matches_near_zero_and_echoes_high(moving: Path) -> None:
     """Exact matches lie on their epipolar lines; a front end that returns its (zero-flow)
     start is far off them, whatever its confidence."""
@@ -135,6 +156,57 @@ def test_pair_check_scores_exact_matches_near_zero_and_echoes_high(moving: Path)
         assert exact["gaps"][g]["median_px"] < 0.05
         assert echo["gaps"][g]["median_px"] > 10 * max(exact["gaps"][g]["median_px"], 0.05)
     assert echo["gaps"]["4"]["median_px"] > echo["gaps"]["1"]["median_px"]  # more motion
+
+
+@settings(max_examples=50, deadline=None)
+@given(vec3, vec3, vec3, st.integers(0, 2**31 - 1))
+def test_depth_targets_are_the_projections_of_the_true_points(
+        r1: np.ndarray, r2: np.ndarray, c2: np.ndarray, seed: int) -> None:
+    """A flat wall seen by two cameras: the target of each source pixel is where its 3-D point
+    projects; a point behind a nearer surface in the target frame is not visible."""
+    rng = np.random.default_rng(seed)
+    R1, p1 = _look(r1 * 0.2, np.zeros(3))
+    R2, p2 = _look(r2 * 0.2, c2)
+    h, w = 480, 740
+    uv = rng.uniform([20, 20], [w - 20, h - 20], (30, 2))
+    z = rng.uniform(2.0, 6.0)
+    depth_src = np.full((h, w), z, dtype=np.float32)  # every pixel at depth z (a fronto wall)
+    ray = np.concatenate([np.rint(uv), np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T
+    X = (ray * z) @ R1.T + p1
+    x2 = (X - p2) @ R2
+    expect = _project(R2, p2, X)
+    vis_expect = (x2[:, 2] > 0) & (expect[:, 0] >= 0) & (expect[:, 1] >= 0) & \
+        (expect[:, 0] <= w - 1) & (expect[:, 1] <= h - 1)
+    assume(vis_expect.sum() > 3)
+    depth_dst = np.zeros((h, w), dtype=np.float32)
+    for (u, v), d, ok in zip(expect, x2[:, 2], vis_expect, strict=True):
+        if ok:
+            depth_dst[int(round(v)), int(round(u))] = d
+    target, visible = depth_targets(depth_src, depth_dst, np.rint(uv), R1, p1, R2, p2, K)
+    np.testing.assert_array_equal(visible, vis_expect)
+    np.testing.assert_allclose(target[visible], expect[visible], atol=1e-6)
+    first = np.flatnonzero(visible)[0]  # something nearer in front of the first point
+    u, v = np.rint(expect[first]).astype(int)
+    depth_dst[v, u] = 0.5 * x2[first, 2]
+    assert not depth_targets(depth_src, depth_dst, np.rint(uv), R1, p1, R2, p2, K)[1][first]
+
+
+def test_pair_check_measures_the_full_error_where_there_is_depth(moving: Path) -> None:
+    """On a sequence with depth: exact matches have no 2-D error either; a front end that
+    returns its start has a 2-D error at least its epipolar one, and one moved along the
+    epipolar line by 2 px scores near 0 across it and near 2 px in full."""
+    kw = {"gaps": (1, 4), "stride": 8, "patches": 24, "calls": 1}
+    with open_sequence(moving, start=40) as seq:
+        assert seq.has_depth
+        exact = pair_epipolar(seq, OracleFrontend(seq), **kw)
+        echo = pair_epipolar(seq, _Echo(seq), **kw)
+        along = pair_epipolar(seq, _Along(seq, 2.0), **kw)
+    for g in ("1", "4"):
+        assert exact["gaps"][g]["full"]["matches_used"] > 40
+        assert exact["gaps"][g]["full"]["median_px"] < 0.05
+        assert echo["gaps"][g]["full"]["median_px"] >= echo["gaps"][g]["median_px"]
+        assert along["gaps"][g]["median_px"] < 0.05
+        assert along["gaps"][g]["full"]["median_px"] == pytest.approx(2.0, abs=0.1)
 
 
 def test_pair_check_refuses_a_sequence_without_ground_truth(moving: Path) -> None:

@@ -567,10 +567,15 @@ def test_ablation_files_carry_the_two_frame_check(tmp_path: Path) -> None:
     gaps = lambda a, b: {"gaps": {"1": {"matches_used": 5, "median_px": a},  # noqa: E731
                                   "4": {"matches_used": 0} if b is None else
                                   {"matches_used": 5, "median_px": b}}}
-    doc = _write_ablation(tmp_path, runs, {"s": {"V_PT": gaps(0.6, 2.5), "V_AD": gaps(0.8, None)}})
+    deep = gaps(0.3, 0.5)  # a sequence with depth: the full 2-D error too
+    deep["gaps"]["1"]["full"] = {"matches_used": 4, "median_px": 0.45}
+    deep["gaps"]["4"]["full"] = {"matches_used": 0}
+    doc = _write_ablation(tmp_path, runs, {"s": {"V_PT": gaps(0.6, 2.5), "V_AD": gaps(0.8, None)},
+                                           "d": {"V_PT": deep}})
     md = (tmp_path / "ablation.md").read_text()
     assert "| sequence | predictor | gap 1 | gap 4 |" in md
     assert "| s | V_PT | 0.60 | 2.50 |" in md and "| s | V_AD | 0.80 | - |" in md
+    assert "| d | V_PT | 0.30 (0.45) | 0.50 |" in md
     saved = json.loads((tmp_path / "ablation.json").read_text())
     assert saved["pair_epipolar"]["s"]["V_AD"]["gaps"]["1"]["median_px"] == 0.8
     assert doc["pair_epipolar"] == saved["pair_epipolar"]

@@ -417,6 +417,16 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     return _write_ablation(out, runs, pairs)
 
 
+def _pair_cell(gap: dict) -> str:
+    """One gap of :func:`pair_epipolar` as a table cell: the epipolar median, and the full
+    2-D median in brackets where the sequence has depth."""
+    if not gap.get("matches_used"):
+        return "-"
+    full = gap.get("full", {})
+    return f"{gap['median_px']:.2f}" + (f" ({full['median_px']:.2f})"
+                                         if full.get("matches_used") else "")
+
+
 def summarize_ablation(runs: list[dict]) -> dict:
     """Per sequence and method: median (and min, max) over trials of the ATE that judges it
     (SE(3) for VIO, Sim(3) for visual only) and of the epipolar median; improvement in % over
@@ -485,11 +495,11 @@ def _pairs_markdown(pairs: dict) -> str:
              "|---|---|" + "---|" * len(gaps)]
     for seq, by in pairs.items():
         for v, r in by.items():
-            cells = [f"{g['median_px']:.2f}" if g.get("matches_used") else "-"
-                     for g in r["gaps"].values()]
+            cells = [_pair_cell(g) for g in r["gaps"].values()]
             lines.append(f"| {seq} | {v} | " + " | ".join(cells) + " |")
     note = ("Two-frame check (`avio.eval.epipolar.pair_epipolar`): median epipolar error in px "
             "of each visual predictor's matches on frame pairs (i, i + gap), started at the "
             "source pixel rather than at a tracker's prediction, so that a predictor which "
-            "echoes its start cannot score better.")
+            "echoes its start cannot score better. In brackets, on sequences with depth: the "
+            "median full 2-D error, which also sees the error along the epipolar line.")
     return "\n".join(lines) + "\n\n" + note + "\n"

@@ -7,6 +7,8 @@ error (the component along the line is invisible); it only means something with 
 frame pairs whose camera centres are closer than ``min_baseline_m`` are left out. Errors of the
 calibration, the ground truth and the camera-IMU time offset add a floor shared by every front
 end, so the numbers compare front ends on the same sequence rather than measure either alone.
+On synthetic sequences, which carry depth, the two-frame check also measures the full 2-D error
+(:func:`depth_targets`): a front end can gain across the line and lose along it.
 """
 
 from __future__ import annotations
@@ -43,6 +45,35 @@ def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndar
     xd = np.concatenate([dst_uv, np.ones((len(dst_uv), 1))], 1)
     line = np.einsum("nij,nj->ni", F, xs)
     return np.abs((xd * line).sum(-1)) / np.maximum(np.linalg.norm(line[:, :2], axis=1), 1e-300)
+
+
+def depth_targets(depth_src: np.ndarray, depth_dst: np.ndarray, src_uv: np.ndarray,
+                  R_wc_src: np.ndarray, p_wc_src: np.ndarray, R_wc_dst: np.ndarray,
+                  p_wc_dst: np.ndarray, K: np.ndarray, occlusion_tol: float = 0.05
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """True targets (N,2) of source pixels ``src_uv`` (N,2) from the source frame's depth map
+    (metres, 0 = invalid; nearest pixel) under camera poses T_wc (rotation (3,3), centre (3,))
+    of the two frames; and which are visible (N,) bool: valid depth, in front of the target
+    camera, inside its image and not occluded there (its depth map within ``occlusion_tol``,
+    relative, of the point's depth)."""
+    h, w = depth_src.shape
+    col = np.clip(np.rint(src_uv[:, 0]).astype(int), 0, w - 1)
+    row = np.clip(np.rint(src_uv[:, 1]).astype(int), 0, h - 1)
+    z = depth_src[row, col].astype(np.float64)
+    ray = np.concatenate([src_uv, np.ones((len(src_uv), 1))], 1) @ np.linalg.inv(K).T
+    X = (ray * z[:, None]) @ R_wc_src.T + p_wc_src  # world
+    x = (X - p_wc_dst) @ R_wc_dst  # target camera
+    zd = x[:, 2]
+    front = (z > 0) & (zd > 1e-9)
+    uv = (x @ K.T)[:, :2] / np.where(front, zd, 1.0)[:, None]
+    hd, wd = depth_dst.shape
+    inside = front & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= wd - 1) & \
+        (uv[:, 1] <= hd - 1)
+    seen = np.zeros(len(uv))
+    cd, rd = np.rint(uv[inside, 0]).astype(int), np.rint(uv[inside, 1]).astype(int)
+    seen[inside] = depth_dst[rd, cd]
+    visible = inside & (np.abs(seen - zd) <= occlusion_tol * np.abs(zd))
+    return uv, visible
 
 
 def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -119,7 +150,9 @@ def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1,
     the start is the reprojection through the current estimate, which lies near the true
     epipolar line, so a front end that moves its targets less toward the image evidence scores
     better there (docs/online_learning.md); here every front end starts alike. Pass a learned
-    front end without edge reuse (``edge_reuse_px=0``): each call must read fresh features."""
+    front end without edge reuse (``edge_reuse_px=0``): each call must read fresh features.
+    On a sequence with depth, each gap's ``full`` holds the same statistics of the full 2-D
+    error of the matches visible in the target frame (:func:`depth_targets`)."""
     if not gaps or min(gaps) < 1 or stride < 1 or patches < 1 or calls < 1:
         raise ArgumentError("gaps, stride, patches and calls must be >= 1")
     gt = seq.groundtruth
@@ -134,11 +167,18 @@ def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1,
                                            seq.groundtruth_path or seq.path)
     gen = torch.Generator().manual_seed(seed)
     found: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {g: [] for g in gaps}
+    full: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {g: [] for g in gaps}
     K = seq.camera.K
     for i in range(0, len(t_ns) - max(gaps), stride):
         ids = sorted({i, *(i + g for g in gaps)})
+        depth: dict[int, np.ndarray] = {}
         for f in ids:
-            frontend.add_frame(f, seq.image(f))
+            if seq.has_depth:
+                frame = seq.frame(f)
+                depth[f], image = frame.depth, frame.image
+            else:
+                image = seq.image(f)
+            frontend.add_frame(f, image)
         uv = frontend.select_patches(i, patches, gen).double()
         n = len(uv)
         src = PatchSet(torch.full((n,), i, dtype=torch.long), uv,
@@ -153,12 +193,25 @@ def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1,
                 target = pred.target_uv.double()
             err = epipolar_distances(uv.numpy(), target.numpy(), R_wc[[i] * n], p_wc[[i] * n],
                                      R_wc[[j] * n], p_wc[[j] * n], K)
-            found[g].append((err, pred.confidence.double().mean(-1).numpy()))
+            conf = pred.confidence.double().mean(-1).numpy()
+            found[g].append((err, conf))
+            if depth:
+                true_uv, seen = depth_targets(depth[i], depth[j], uv.numpy(), R_wc[i], p_wc[i],
+                                              R_wc[j], p_wc[j], K)
+                full[g].append((np.linalg.norm(target.numpy() - true_uv, axis=1)[seen],
+                                conf[seen]))
         for f in ids:
             frontend.remove_frame(f)
     out: dict = {"gaps": {}, "calls": calls, "stride": stride, "patches": patches}
     for g, parts in found.items():
-        err = np.concatenate([e for e, _ in parts]) if parts else np.zeros(0)
-        conf = np.concatenate([c for _, c in parts]) if parts else np.zeros(0)
-        out["gaps"][str(g)] = _stats(err, conf)
+        out["gaps"][str(g)] = _stats(*_joined(parts))
+        if seq.has_depth:
+            out["gaps"][str(g)]["full"] = _stats(*_joined(full[g]))
     return out
+
+
+def _joined(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """The errors and confidences of all frame pairs, each concatenated."""
+    if not parts:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate([e for e, _ in parts]), np.concatenate([c for _, c in parts])
