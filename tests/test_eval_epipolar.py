@@ -209,6 +209,28 @@ def test_pair_check_measures_the_full_error_where_there_is_depth(moving: Path) -
         assert along["gaps"][g]["full"]["median_px"] == pytest.approx(2.0, abs=0.1)
 
 
+def test_pair_check_reads_only_the_first_max_frames(moving: Path) -> None:
+    """With ``max_frames`` (an ablation limited to the sequence's start) no later frame is
+    read, and the check counts fewer matches than over the whole sequence."""
+    seen: list[int] = []
+
+    class Recording(OracleFrontend):
+        def add_frame(self, frame_id: int, image: np.ndarray) -> None:
+            seen.append(int(frame_id))
+            super().add_frame(frame_id, image)
+
+    kw = {"gaps": (1, 4), "stride": 8, "patches": 12, "calls": 1}
+    with open_sequence(moving, start=40) as seq:
+        n = len(seq)
+        part = pair_epipolar(seq, Recording(seq), max_frames=30, **kw)
+        assert seen and max(seen) < 30
+        whole = pair_epipolar(seq, Recording(seq), **kw)
+        assert max(seen) > 30 and n > 30
+        with pytest.raises(ArgumentError, match="max_frames"):
+            pair_epipolar(seq, Recording(seq), max_frames=0)
+    assert 0 < part["gaps"]["1"]["matches_used"] < whole["gaps"]["1"]["matches_used"]
+
+
 def test_pair_check_refuses_a_sequence_without_ground_truth(moving: Path) -> None:
     with open_sequence(moving) as seq:
         frontend = OracleFrontend(seq)

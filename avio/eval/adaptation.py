@@ -412,7 +412,8 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 log.info("ablation %s: two-frame epipolar check of both visual predictors",
                          Path(s).name)
                 pairs[Path(s).name] = {
-                    v: pair_epipolar(seq, LearnedFrontend(net=pr.net, edge_reuse_px=0.0))
+                    v: pair_epipolar(seq, LearnedFrontend(net=pr.net, edge_reuse_px=0.0),
+                                     max_frames=cfg.max_frames)
                     for v, pr in (("V_PT", pt), ("V_AD", ad))}
     return _write_ablation(out, runs, pairs)
 

@@ -141,7 +141,7 @@ def epipolar_summary(log: dict[str, np.ndarray], frame_t_ns: np.ndarray, gt: Gro
 
 def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1, 2, 4),
                   stride: int = 5, patches: int = 96, calls: int = 4, seed: int = 0,
-                  min_baseline_m: float = 0.01) -> dict:
+                  min_baseline_m: float = 0.01, max_frames: int | None = None) -> dict:
     """Epipolar errors (:func:`_stats` per frame gap) of a front end's matches on frame pairs
     (i, i + gap), i every ``stride`` frames, with every start at the source pixel (zero flow)
     and ``calls`` predictions, each started at the last one's targets.
@@ -152,13 +152,15 @@ def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1,
     better there (docs/online_learning.md); here every front end starts alike. Pass a learned
     front end without edge reuse (``edge_reuse_px=0``): each call must read fresh features.
     On a sequence with depth, each gap's ``full`` holds the same statistics of the full 2-D
-    error of the matches visible in the target frame (:func:`depth_targets`)."""
-    if not gaps or min(gaps) < 1 or stride < 1 or patches < 1 or calls < 1:
-        raise ArgumentError("gaps, stride, patches and calls must be >= 1")
+    error of the matches visible in the target frame (:func:`depth_targets`). With
+    ``max_frames`` only the sequence's first frames are read, as a run limited to them."""
+    if not gaps or min(gaps) < 1 or stride < 1 or patches < 1 or calls < 1 or \
+            (max_frames is not None and max_frames < 1):
+        raise ArgumentError("gaps, stride, patches, calls and max_frames must be >= 1")
     gt = seq.groundtruth
     if gt is None:
         raise ArgumentError(f"{seq.path}: no ground truth; the epipolar check needs its poses")
-    t_ns = seq.frame_times_ns
+    t_ns = seq.frame_times_ns[:max_frames]
     ok = _inside(gt, t_ns)
     R_wc = np.zeros((len(t_ns), 3, 3))
     p_wc = np.zeros((len(t_ns), 3))
