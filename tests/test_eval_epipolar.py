@@ -169,7 +169,7 @@ def test_depth_targets_are_the_projections_of_the_true_points(
     R2, p2 = _look(r2 * 0.2, c2)
     h, w = 480, 740
     uv = rng.uniform([20, 20], [w - 20, h - 20], (30, 2))
-    z = rng.uniform(2.0, 6.0)
+    z = float(np.float32(rng.uniform(2.0, 6.0)))  # exactly what the float32 map stores
     depth_src = np.full((h, w), z, dtype=np.float32)  # every pixel at depth z (a fronto wall)
     ray = np.concatenate([np.rint(uv), np.ones((len(uv), 1))], 1) @ np.linalg.inv(K).T
     X = (ray * z) @ R1.T + p1

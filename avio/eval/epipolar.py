@@ -49,31 +49,25 @@ def epipolar_distances(src_uv: np.ndarray, dst_uv: np.ndarray, R_wc_src: np.ndar
 
 def depth_targets(depth_src: np.ndarray, depth_dst: np.ndarray, src_uv: np.ndarray,
                   R_wc_src: np.ndarray, p_wc_src: np.ndarray, R_wc_dst: np.ndarray,
-                  p_wc_dst: np.ndarray, K: np.ndarray, occlusion_tol: float = 0.05
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  p_wc_dst: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """True targets (N,2) of source pixels ``src_uv`` (N,2) from the source frame's depth map
     (metres, 0 = invalid; nearest pixel) under camera poses T_wc (rotation (3,3), centre (3,))
-    of the two frames; and which are visible (N,) bool: valid depth, in front of the target
-    camera, inside its image and not occluded there (its depth map within ``occlusion_tol``,
-    relative, of the point's depth)."""
-    h, w = depth_src.shape
-    col = np.clip(np.rint(src_uv[:, 0]).astype(int), 0, w - 1)
-    row = np.clip(np.rint(src_uv[:, 1]).astype(int), 0, h - 1)
-    z = depth_src[row, col].astype(np.float64)
-    ray = np.concatenate([src_uv, np.ones((len(src_uv), 1))], 1) @ np.linalg.inv(K).T
-    X = (ray * z[:, None]) @ R_wc_src.T + p_wc_src  # world
-    x = (X - p_wc_dst) @ R_wc_dst  # target camera
-    zd = x[:, 2]
-    front = (z > 0) & (zd > 1e-9)
-    uv = (x @ K.T)[:, :2] / np.where(front, zd, 1.0)[:, None]
-    hd, wd = depth_dst.shape
-    inside = front & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= wd - 1) & \
-        (uv[:, 1] <= hd - 1)
-    seen = np.zeros(len(uv))
-    cd, rd = np.rint(uv[inside, 0]).astype(int), np.rint(uv[inside, 1]).astype(int)
-    seen[inside] = depth_dst[rd, cd]
-    visible = inside & (np.abs(seen - zd) <= occlusion_tol * np.abs(zd))
-    return uv, visible
+    of the two frames; and which are visible (N,) bool: valid depth, and the pre-training's
+    ground-truth rule (:func:`avio.learning.edge_problem.true_matches`: in front, inside, not
+    occluded)."""
+    from avio.learning.edge_problem import sample_depth, true_matches
+
+    depth = torch.from_numpy(np.stack([depth_src, depth_dst]).astype(np.float64))
+    uv = torch.from_numpy(np.asarray(src_uv, dtype=np.float64))
+    n = len(uv)
+    src, dst = torch.zeros(n, dtype=torch.long), torch.ones(n, dtype=torch.long)
+    z = sample_depth(depth, src, uv)
+    R = torch.from_numpy(np.stack([R_wc_src, R_wc_dst]).astype(np.float64))
+    t = torch.from_numpy(np.stack([p_wc_src, p_wc_dst]).astype(np.float64))
+    intrinsics = torch.tensor([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], dtype=torch.float64)
+    target, valid = true_matches(depth, R, t, torch.eye(4, dtype=torch.float64), intrinsics,
+                                 uv, 1.0 / z.clamp_min(1e-9), src, dst)
+    return target.numpy(), (valid & (z > 0)).numpy()
 
 
 def weighted_median(x: np.ndarray, w: np.ndarray) -> float:

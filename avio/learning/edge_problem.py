@@ -73,6 +73,24 @@ def sample_depth(depth: torch.Tensor, frame: torch.Tensor, uv: torch.Tensor) -> 
     return torch.where(inside, out, torch.zeros_like(out))
 
 
+def true_matches(depth: torch.Tensor, R_wb: torch.Tensor, t_wb: torch.Tensor,
+                 T_bc: torch.Tensor, intrinsics: torch.Tensor, uv: torch.Tensor,
+                 inv_depth: torch.Tensor, src: torch.Tensor, dst: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ground-truth targets (E,2) of source pixels ``uv`` with their true inverse depths, from
+    frames ``src`` into ``dst`` (indices of ``depth`` (F,H,W) and the poses); and which are
+    valid: in front of the target camera, inside its image and not occluded there (its depth
+    map sees the point: depth < 1.05 x the map's + 5 cm)."""
+    h, w = depth.shape[-2:]
+    gt_uv, front, z = reproject_with_depth(R_wb, t_wb, T_bc, intrinsics, uv, inv_depth, src,
+                                           dst)
+    inside = ((gt_uv[:, 0] >= 0) & (gt_uv[:, 0] <= w - 1)
+              & (gt_uv[:, 1] >= 0) & (gt_uv[:, 1] <= h - 1))
+    z_seen = sample_depth(depth, dst, gt_uv)
+    visible = (z_seen > 0) & (z < 1.05 * z_seen + 0.05)
+    return gt_uv, front & inside & visible
+
+
 @dataclass
 class EdgeProblem:
     """Patches, all-pairs edges, ground truth and the perturbed initial state of one clip."""
@@ -115,14 +133,9 @@ def build_problem(clip: Clip, score: torch.Tensor, patches_per_frame: int,
     edge_patch, edge_dst = edge_patch[keep], edge_dst[keep]
     src = patch_frame[edge_patch]
     K, T_bc = clip.intrinsics, clip.T_bc
-    gt_uv, front, z = reproject_with_depth(clip.R_wb, clip.t_wb, T_bc, K,
-                                           patch_uv[edge_patch], inv_depth_gt[edge_patch],
-                                           src, edge_dst)
-    inside = ((gt_uv[:, 0] >= 0) & (gt_uv[:, 0] <= w - 1)
-              & (gt_uv[:, 1] >= 0) & (gt_uv[:, 1] <= h - 1))
-    z_seen = sample_depth(clip.depth, edge_dst, gt_uv)
-    visible = (z_seen > 0) & (z < 1.05 * z_seen + 0.05)
-    gt_valid = front & inside & visible
+    gt_uv, gt_valid = true_matches(clip.depth, clip.R_wb, clip.t_wb, T_bc, K,
+                                   patch_uv[edge_patch], inv_depth_gt[edge_patch], src,
+                                   edge_dst)
     # perturbed initial state, the first n_fixed frames exact (the gauge and the scale)
     p = settings.perturbation
     s = torch.rand(3, generator=gen)
