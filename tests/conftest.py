@@ -23,3 +23,14 @@ def mh01() -> Path:
 @pytest.fixture
 def imu_gt_root() -> Path:
     return require(EUROC_IMU_GT)
+
+
+@pytest.fixture(scope="session")
+def room_4s(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """4 s of the EuRoC-like room at 376x240 with depth (at rest for ~1.8 s, then a 0.78 m
+    path), rendered once per session; tests only read it."""
+    from avio.data.synthetic import generate_sequence
+
+    out = tmp_path_factory.mktemp("room_4s") / "room"
+    generate_sequence(out, "euroc_like", 4.0, seed=21, progress=False, width=376, height=240)
+    return out

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from avio.data.sequence import open_sequence
-from avio.data.synthetic.generate import generate_sequence
 from avio.data.types import GroundTruth
 from avio.errors import ArgumentError
 from avio.eval.epipolar import depth_targets, epipolar_distances, epipolar_summary, pair_epipolar
@@ -107,12 +106,10 @@ def test_summary_without_usable_matches_says_so() -> None:
     assert out["matches"] == 0 and out["matches_used"] == 0 and "median_px" not in out
 
 
-@pytest.fixture(scope="module")
-def moving(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """4 s of the EuRoC-like room at 376x240 (at rest for ~1.8 s, then moving), with depth."""
-    out = tmp_path_factory.mktemp("pairs") / "room"
-    generate_sequence(out, "euroc_like", 4.0, seed=21, progress=False, width=376, height=240)
-    return out
+@pytest.fixture
+def moving(room_4s: Path) -> Path:
+    """The session's 4 s EuRoC-like room (conftest)."""
+    return room_4s
 
 
 class _Echo(OracleFrontend):

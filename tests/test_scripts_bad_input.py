@@ -22,6 +22,7 @@ SLOW = pytest.mark.slow  # the scripts that load torch take 5-15 s each to start
     pytest.param(["eval_odometry.py", "--data", "{bad}", "--out", "{tmp}/tr"], marks=SLOW),
     pytest.param(["run_sequence.py", "--data", "{bad}", "--frontend", "klt"], marks=SLOW),
     pytest.param(["distill_frontend.py", "--teacher", "{bad}", "--out", "{tmp}/d"], marks=SLOW),
+    pytest.param(["ceilings.py", "--data", "{bad}", "--out", "{tmp}/c"], marks=SLOW),
 ])
 def test_missing_input_is_a_clear_error(tmp_path: Path, argv: list[str]) -> None:
     bad = tmp_path / "no_such_sequence"

@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from avio.data import open_sequence
-from avio.data.synthetic import generate_sequence
 from avio.errors import ConfigError, GroundTruthError
 from avio.eval.odometry import evaluate_run, save_trajectory
 from avio.eval.trajectory import read_tum
@@ -18,12 +17,10 @@ from avio.vio.run import make_frontend, run_visual_odometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
 
 
-@pytest.fixture(scope="module")
-def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """4 s of the EuRoC-like room at 376x240 (0.78 m path), rendered once for this module."""
-    out = tmp_path_factory.mktemp("vo") / "room"
-    generate_sequence(out, "euroc_like", 4.0, seed=21, progress=False, width=376, height=240)
-    return out
+@pytest.fixture
+def room(room_4s: Path) -> Path:
+    """The session's 4 s EuRoC-like room (conftest)."""
+    return room_4s
 
 
 def test_exact_matches_give_a_near_exact_trajectory(room: Path) -> None:

@@ -16,7 +16,7 @@ import io
 import json
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ from avio.errors import ConfigError, DataError
 from avio.eval.epipolar import pair_epipolar
 from avio.eval.odometry import evaluate_run, save_trajectory
 from avio.eval.trajectory import Trajectory, read_tum
+from avio.frontend.edges import Frontend
 from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
 from avio.io_utils import atomic_write_text
 from avio.learning.bias_net import BiasNet
@@ -42,7 +43,7 @@ from avio.learning.checkpoint import (
 from avio.learning.frontend_net import FrontendNet
 from avio.learning.online import MODULES, LearningConfig, OnlineLearner, learning_preset
 from avio.vio.run import imu_params_of, run_visual_inertial, run_visual_odometry
-from avio.vio.visual_inertial import VioConfig
+from avio.vio.visual_inertial import BiasSource, VioConfig
 from avio.vio.visual_odometry import VoConfig
 
 log = logging.getLogger(__name__)
@@ -131,10 +132,15 @@ def _bias_in_ba(cfg: AdaptConfig, epoch: int) -> bool:
 
 def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bool,
                learner: OnlineLearner | None, seed: int | None = None,
-               progress: bool = False) -> tuple[dict, dict | None]:
+               progress: bool = False,
+               wrap_frontend: Callable[[LearnedFrontend], Frontend] | None = None,
+               bias_source: BiasSource | None = None) -> tuple[dict, dict | None]:
     """One pass over ``seq`` with the current networks (learning when ``learner`` has started
-    modules); returns the run and its metrics (None without ground truth)."""
+    modules); returns the run and its metrics (None without ground truth). ``wrap_frontend``
+    and ``bias_source`` (with ``bias_in_ba``) replace the predictors' outputs: the ceilings."""
     frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode))
+    if wrap_frontend is not None:
+        frontend = wrap_frontend(frontend)
     tracking = dataclasses.replace(cfg.vio.tracking, seed=cfg.seed if seed is None else seed)
     if cfg.mode == "vo":
         vo = dataclasses.replace(tracking, max_keyframe_gap=VoConfig.max_keyframe_gap)
@@ -146,7 +152,7 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
         result = run_visual_inertial(seq, frontend, vcfg, cfg.max_frames, progress=progress,
                                      record_edges=True,
                                      bias_net=pred.bias_net if bias_in_ba else None,
-                                     learning=learner)
+                                     learning=learner, bias_source=bias_source)
     return result, evaluate_run(result, seq)
 
 
@@ -456,16 +462,16 @@ def summarize_ablation(runs: list[dict]) -> dict:
     return summary
 
 
-def _write_ablation(out: Path, runs: list[dict], pairs: dict | None = None) -> dict:
-    """``ablation.json`` (runs + summary, and with ``pairs`` the two-frame epipolar check of
-    each visual predictor: {sequence: {V_PT|V_AD: :func:`pair_epipolar`}}) and ``ablation.md``,
-    atomically."""
-    summary = summarize_ablation(runs)
-    doc = {"runs": runs, "summary": summary} | ({"pair_epipolar": pairs} if pairs else {})
-    atomic_write_text(out / "ablation.json", json.dumps(doc, indent=2) + "\n")
+def method_table(summary: dict, methods: list[str], detail: Callable[[dict], str]
+                 ) -> list[str]:
+    """Markdown table of :func:`summarize_ablation`'s ``summary``: a row per method with a
+    result on some sequence, a column per sequence; each cell the median, its improvement
+    over the mode's baseline, then ``detail(entry)``."""
     seqs = list(summary)
     lines = ["| method | " + " | ".join(seqs) + " |", "|---" * (len(seqs) + 1) + "|"]
-    for method, *_ in ABLATION:
+    for method in methods:
+        if not any(method in summary[s] for s in seqs):
+            continue
         cells = []
         for s in seqs:
             e = summary[s].get(method)
@@ -474,10 +480,21 @@ def _write_ablation(out: Path, runs: list[dict], pairs: dict | None = None) -> d
                 continue
             imp = "" if e["improvement_pct"] is None or method == BASELINE[e["mode"]] \
                 else f" ({e['improvement_pct']:+.0f} %)"
-            epi = "" if e["epipolar_median_px"] is None else \
-                f", epi {e['epipolar_median_px']:.2f} px"
-            cells.append(f"{e['median']:.4f}{imp}{epi}")
+            cells.append(f"{e['median']:.4f}{imp}{detail(e)}")
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _write_ablation(out: Path, runs: list[dict], pairs: dict | None = None) -> dict:
+    """``ablation.json`` (runs + summary, and with ``pairs`` the two-frame epipolar check of
+    each visual predictor: {sequence: {V_PT|V_AD: :func:`pair_epipolar`}}) and ``ablation.md``,
+    atomically."""
+    summary = summarize_ablation(runs)
+    doc = {"runs": runs, "summary": summary} | ({"pair_epipolar": pairs} if pairs else {})
+    atomic_write_text(out / "ablation.json", json.dumps(doc, indent=2) + "\n")
+    lines = method_table(summary, [m for m, *_ in ABLATION], lambda e: "" if
+                         e["epipolar_median_px"] is None else
+                         f", epi {e['epipolar_median_px']:.2f} px")
     note = ("Median over trials of the ATE RMSE in metres: SE(3)-aligned for the VIO rows, "
             "Sim(3) for the visual-only (VO) rows; in brackets the improvement over the "
             "pre-trained baseline of the same mode (V_PT+I_RW, V_PT (VO)); epi = median "

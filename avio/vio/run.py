@@ -17,7 +17,7 @@ from avio.frontend.edges import Frontend
 from avio.imu.preintegration import merge_samples
 from avio.learning.bias_net import BiasNet
 from avio.learning.online import OnlineLearner
-from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
+from avio.vio.visual_inertial import BiasSource, VioConfig, VisualInertialOdometry
 from avio.vio.visual_odometry import VisualOdometry, VoConfig
 
 log = logging.getLogger(__name__)
@@ -130,14 +130,17 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
                         max_frames: int | None = None, progress: bool = True,
                         record_edges: bool = False, bias_net: BiasNet | None = None,
                         learning: OnlineLearner | None = None,
-                        switches: dict[int, tuple[str, ...]] | None = None) -> dict:
+                        switches: dict[int, tuple[str, ...]] | None = None,
+                        bias_source: BiasSource | None = None) -> dict:
     """Track ``seq`` with visual-inertial odometry; returns the metric trajectory of every
     frame, the keyframe states, the initialisation record and timings. With ``learning`` its
-    started modules learn while tracking; ``switches`` start and stop them at frames."""
+    started modules learn while tracking; ``switches`` start and stop them at frames;
+    ``bias_source`` replaces the bias GRU's prediction (learned-bias mode; analysis)."""
     cam = seq.camera
     vio = VisualInertialOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height),
                                  imu_params_of(seq), config, bias_net=bias_net,
-                                 record_edges=record_edges, learning=learning)
+                                 record_edges=record_edges, learning=learning,
+                                 bias_source=bias_source)
     out = _track(seq, vio, max_frames, progress, with_imu=True, switches=switches)
     out.update(init=vio.init, init_attempts=vio.init_attempts,
                reinitialisations=vio.reinitialisations,

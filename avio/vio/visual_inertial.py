@@ -63,6 +63,10 @@ BACKENDS = ("gtsam", "torch")
 BIAS_MODELS = ("learned", "random-walk")
 
 
+# (interval samples, previous VIBA accel and gyro bias) -> the interval's (accel, gyro) bias
+BiasSource = Callable[[ImuSamples, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
 def _read(image: np.ndarray | Callable[[], np.ndarray]) -> np.ndarray:
     """The image itself, or what its reader returns (a tracker reads only frames it tracks)."""
     return image() if callable(image) else image
@@ -189,7 +193,8 @@ class VisualInertialOdometry(VisualOdometry):
     def __init__(self, frontend: Frontend, intrinsics: np.ndarray, T_bc: np.ndarray,
                  image_size: tuple[int, int], imu_params: ImuNoise,
                  config: VioConfig | None = None, bias_net: BiasNet | None = None,
-                 record_edges: bool = False, learning: OnlineLearner | None = None) -> None:
+                 record_edges: bool = False, learning: OnlineLearner | None = None,
+                 bias_source: BiasSource | None = None) -> None:
         self.vcfg = config or VioConfig()
         super().__init__(frontend, intrinsics, T_bc, image_size, self.vcfg.tracking,
                          record_edges=record_edges, learning=learning)
@@ -211,6 +216,10 @@ class VisualInertialOdometry(VisualOdometry):
             self.bias_net.eval()
         else:
             self.bias_net = None
+        if bias_source is not None and self.bias_net is None:
+            raise ConfigError("a bias source replaces the learned bias: it needs imu_bias "
+                              "'learned'")
+        self.bias_source = bias_source
         self.T_bc_np = np.asarray(T_bc, dtype=np.float64)
         self.imu = ImuBuffer()
         self.states: dict[int, KeyframeState] = {}
@@ -351,9 +360,12 @@ class VisualInertialOdometry(VisualOdometry):
     def _predict_bias(self, samples: ImuSamples, ba: np.ndarray, bg: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Bias of the interval ``samples``: the GRU's prediction from the previous VIBA bias
-        (learned) or that bias itself (random walk)."""
+        (learned; ``bias_source`` instead of the GRU where given) or that bias itself (random
+        walk)."""
         if self.bias_net is None:
             return ba.copy(), bg.copy()
+        if self.bias_source is not None:
+            return self.bias_source(samples, ba, bg)
         acc, gyro, _, mask = padded_intervals([samples])
         with torch.no_grad():
             pa, pg = self.bias_net(torch.as_tensor(acc, dtype=torch.float32),
