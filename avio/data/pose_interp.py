@@ -10,6 +10,13 @@ from scipy.spatial.transform import Rotation, Slerp
 from avio.errors import GroundTruthError
 
 
+def nearest_rows(gt_t_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+    """Index of the ground-truth sample nearest each time ``t_ns`` (the later of two equally
+    near); ``gt_t_ns`` sorted, with at least two samples."""
+    idx = np.searchsorted(gt_t_ns, t_ns).clip(1, len(gt_t_ns) - 1)
+    return np.where(np.abs(gt_t_ns[idx - 1] - t_ns) < np.abs(gt_t_ns[idx] - t_ns), idx - 1, idx)
+
+
 def interpolate_poses(gt_t_ns: np.ndarray, R: np.ndarray, p: np.ndarray, t_ns: np.ndarray,
                       source: Path) -> tuple[np.ndarray, np.ndarray]:
     """Body poses at times ``t_ns`` from ground truth (linear position, slerp rotation).

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from avio.data.pose_interp import nearest_rows
 from avio.data.sequence import Sequence, open_sequence
 from avio.data.types import GroundTruth, ImuSamples
 from avio.errors import ConfigError, GroundTruthError
@@ -50,9 +51,7 @@ class GroundTruthBias:
 
     def __call__(self, samples: ImuSamples, ba: np.ndarray, bg: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        t, end = self.gt.t_ns, int(samples.t_ns[-1])
-        k = int(np.clip(np.searchsorted(t, end), 1, len(t) - 1))
-        k -= int(abs(int(t[k - 1]) - end) < abs(int(t[k]) - end))  # the nearer neighbour
+        k = int(nearest_rows(self.gt.t_ns, samples.t_ns[-1:])[0])
         return self.gt.ba[k].copy(), self.gt.bg[k].copy()
 
 
@@ -76,9 +75,9 @@ def ceilings(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
              weights: str | Path | None = None, progress: bool = False,
              calib: str | Path | None = None, methods: tuple[str, ...] | None = None) -> dict:
     """Every available ceiling row (of ``methods``, default all) on ``seqs``, ``trials`` seeds
-    each, with the pre-trained
-    predictors; medians and improvement over V_PT+I_RW (SE(3)) or V_PT (VO) (Sim(3)) in
-    ``ceilings.json`` / ``ceilings.md``. Runs are kept as they finish; a rerun skips them."""
+    each, with the pre-trained predictors; medians and improvement over V_PT+I_RW (SE(3)) or
+    V_PT (VO) (Sim(3)) in ``ceilings.json`` / ``ceilings.md``. Runs are kept as they finish; a
+    rerun skips them."""
     names = [row[0] for row in CEILINGS]
     unknown = set(methods or ()) - set(names)
     if unknown:

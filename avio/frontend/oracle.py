@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from avio.data.pose_interp import nearest_rows
 from avio.data.sequence import Sequence
 from avio.errors import GroundTruthError
 from avio.frontend.edges import EdgeSet, PatchSet
@@ -27,9 +28,7 @@ class OracleFrontend:
         gt = seq.groundtruth
         if gt is None or not seq.has_depth:
             raise GroundTruthError(seq.path, "the oracle front end needs ground truth and depth")
-        idx = np.searchsorted(gt.t_ns, seq.frame_times_ns).clip(1, len(gt.t_ns) - 1)
-        idx = np.where(np.abs(gt.t_ns[idx - 1] - seq.frame_times_ns)
-                       < np.abs(gt.t_ns[idx] - seq.frame_times_ns), idx - 1, idx)
+        idx = nearest_rows(gt.t_ns, seq.frame_times_ns)
         if np.abs(gt.t_ns[idx] - seq.frame_times_ns).max() > MAX_POSE_DT_NS:
             raise GroundTruthError(seq.path, "no ground-truth pose within 1 ms of every frame")
         self.seq = seq
