@@ -5,10 +5,10 @@ starts and stops mid-sequence while tracking goes on, and a killed run resumes."
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -25,7 +25,13 @@ from avio.data import open_sequence
 from avio.data.synthetic import generate_sequence
 from avio.data.types import ImuNoise
 from avio.errors import ConfigError
-from avio.eval.adaptation import AdaptConfig, _write_ablation, summarize_ablation
+from avio.eval.adaptation import (
+    KILL_AT_ENV,
+    AdaptConfig,
+    _write_ablation,
+    kill_point,
+    summarize_ablation,
+)
 from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
@@ -491,17 +497,12 @@ def test_adapt_killed_mid_epoch_resumes_from_the_checkpoint(room: Path, tmp_path
     cmd = [sys.executable, str(REPO / "scripts" / "adapt.py"), "--data", str(room),
            "--epochs", "2", "--max-frames", "45", "--out", str(out), "--no-progress",
            "--threads", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Killed by the program itself (AVIO_KILL_AT) at frame 20 of epoch 2, as kill -9 would:
+    # inside that epoch on any machine, however fast.
+    killed = subprocess.run(cmd, env={**os.environ, "AVIO_KILL_AT": "2:20"},
+                            capture_output=True, text=True, timeout=900)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
     ckpt = out / "checkpoint.pt"
-    deadline = time.time() + 600
-    while time.time() < deadline and proc.poll() is None:
-        if ckpt.is_file() and load_checkpoint(ckpt)["epoch"] == 1:
-            break
-        time.sleep(0.5)
-    assert proc.poll() is None, "adapt.py ended before epoch 2 started"
-    time.sleep(3.0)  # well inside epoch 2
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
     first = load_checkpoint(ckpt)
     assert first["epoch"] == 1  # the epoch in progress is lost, nothing else
     assert not [p for p in out.rglob("*.tmp")]  # no half-written file left
@@ -521,6 +522,19 @@ def test_adapt_killed_mid_epoch_resumes_from_the_checkpoint(room: Path, tmp_path
     bad = subprocess.run([*cmd, "--resume", "--preset", "paper"], capture_output=True,
                          text=True, timeout=300)
     assert bad.returncode == 2 and "another configuration" in bad.stderr
+
+
+def test_kill_point_reads_epoch_and_frame(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(KILL_AT_ENV, raising=False)
+    assert kill_point(2) is None
+    monkeypatch.setenv(KILL_AT_ENV, "2:20")
+    assert kill_point(1) is None and kill_point(3) is None
+    hook = kill_point(2)
+    assert hook is not None
+    hook(19, None)  # before the frame: nothing happens
+    monkeypatch.setenv(KILL_AT_ENV, "two")
+    with pytest.raises(ConfigError, match="EPOCH:FRAME"):
+        kill_point(2)
 
 
 def test_resumed_learner_state_equals_the_checkpoint() -> None:

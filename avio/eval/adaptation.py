@@ -15,6 +15,8 @@ import dataclasses
 import io
 import json
 import logging
+import os
+import signal
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -42,7 +44,12 @@ from avio.learning.checkpoint import (
 )
 from avio.learning.frontend_net import FrontendNet
 from avio.learning.online import MODULES, LearningConfig, OnlineLearner, learning_preset
-from avio.vio.run import imu_params_of, run_visual_inertial, run_visual_odometry
+from avio.vio.run import (
+    FrameListener,
+    imu_params_of,
+    run_visual_inertial,
+    run_visual_odometry,
+)
 from avio.vio.visual_inertial import BiasSource, VioConfig
 from avio.vio.visual_odometry import VoConfig
 
@@ -55,6 +62,7 @@ LOG_COLUMNS = ("epoch", "sequence", "role", "ate_se3_m", "ate_sim3_m", "visual_l
 FRONTEND_FILE = "frontend_adapted.safetensors"
 BIAS_FILE = "bias_adapted.safetensors"
 CHECKPOINT_FILE = "checkpoint.pt"
+KILL_AT_ENV = "AVIO_KILL_AT"  # fault injection, see kill_point
 
 
 @dataclass(frozen=True)
@@ -134,10 +142,12 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
                learner: OnlineLearner | None, seed: int | None = None,
                progress: bool = False,
                wrap_frontend: Callable[[LearnedFrontend], Frontend] | None = None,
-               bias_source: BiasSource | None = None) -> tuple[dict, dict | None]:
+               bias_source: BiasSource | None = None,
+               on_frame: FrameListener | None = None) -> tuple[dict, dict | None]:
     """One pass over ``seq`` with the current networks (learning when ``learner`` has started
     modules); returns the run and its metrics (None without ground truth). ``wrap_frontend``
-    and ``bias_source`` (with ``bias_in_ba``) replace the predictors' outputs: the ceilings."""
+    and ``bias_source`` (with ``bias_in_ba``) replace the predictors' outputs: the ceilings.
+    ``on_frame`` listens to every tracked frame."""
     frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode))
     if wrap_frontend is not None:
         frontend = wrap_frontend(frontend)
@@ -145,15 +155,38 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
     if cfg.mode == "vo":
         vo = dataclasses.replace(tracking, max_keyframe_gap=VoConfig.max_keyframe_gap)
         result = run_visual_odometry(seq, frontend, vo, cfg.max_frames, progress=progress,
-                                     record_edges=True, learning=learner)
+                                     record_edges=True, learning=learner, on_frame=on_frame)
     else:
         vcfg = dataclasses.replace(cfg.vio, tracking=tracking,
                                    imu_bias="learned" if bias_in_ba else "random-walk")
         result = run_visual_inertial(seq, frontend, vcfg, cfg.max_frames, progress=progress,
                                      record_edges=True,
                                      bias_net=pred.bias_net if bias_in_ba else None,
-                                     learning=learner, bias_source=bias_source)
+                                     learning=learner, bias_source=bias_source,
+                                     on_frame=on_frame)
     return result, evaluate_run(result, seq)
+
+
+def kill_point(epoch: int) -> FrameListener | None:
+    """Fault injection for the kill-and-resume test: with ``AVIO_KILL_AT=E:F`` in the
+    environment, the process sends itself SIGKILL once frame F of learning epoch E is tracked,
+    as ``kill -9`` would (no cleanup, no flush), so the kill lands inside that epoch whatever
+    the machine's speed. None (no listener) otherwise."""
+    spec = os.environ.get(KILL_AT_ENV)
+    if not spec:
+        return None
+    try:
+        at_epoch, at_frame = (int(x) for x in spec.split(":"))
+    except ValueError:
+        raise ConfigError(f"{KILL_AT_ENV}={spec!r}: expected EPOCH:FRAME") from None
+    if epoch != at_epoch:
+        return None
+
+    def kill(i: int, _tracker: object) -> None:
+        if i >= at_frame:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return kill
 
 
 def _row(epoch: int, name: str, role: str, result: dict, metrics: dict | None,
@@ -298,7 +331,8 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
                 imu_lr = cfg.schedule.imu_lr_trusted if bias_in_ba else cfg.schedule.imu_lr
                 learner.set_imu_lr(imu_lr)
             learner.start(cfg.modules)
-            result, metrics = track_once(seq, pred, cfg, bias_in_ba, learner, progress=progress)
+            result, metrics = track_once(seq, pred, cfg, bias_in_ba, learner, progress=progress,
+                                         on_frame=kill_point(epoch))
             learner.stop()
             done = learner.reset_stats()
             board.losses(epoch, done, result["frames"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
@@ -57,11 +58,17 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
     raise ConfigError(f"unknown front end {name!r}; choose from {FRONTENDS}")
 
 
+FrameListener = Callable[[int, VisualOdometry], None]
+
+
 def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progress: bool,
-           with_imu: bool, switches: dict[int, tuple[str, ...]] | None = None) -> dict:
+           with_imu: bool, switches: dict[int, tuple[str, ...]] | None = None,
+           on_frame: FrameListener | None = None) -> dict:
     """Feed the first ``max_frames`` frames of ``seq`` to ``tracker`` (with their IMU for
     VIO); returns the trajectory of every frame, the frame count, wall time and timings.
-    ``switches``: at frame index i, start learning those modules (an empty tuple: stop)."""
+    ``switches``: at frame index i, start learning those modules (an empty tuple: stop).
+    ``on_frame(i, tracker)`` is called after frame i is tracked (a listener: viewers, fault
+    injection); it must not change the tracker."""
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     t_prepare = time.perf_counter()
     prepare = getattr(tracker.frontend, "prepare", None)
@@ -94,6 +101,8 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
             continue
         pending, skipped = None, 0
         tracked += 1
+        if on_frame is not None:
+            on_frame(i, tracker)
         if with_imu and progress and i % 20 == 0:
             bar.set_postfix_str("init " + (tracker.init["kind"] if tracker.init else "pending"))
     wall = time.perf_counter() - t_start
@@ -109,15 +118,18 @@ def _track(seq: Sequence, tracker: VisualOdometry, max_frames: int | None, progr
 def run_visual_odometry(seq: Sequence, frontend: Frontend, config: VoConfig | None = None,
                         max_frames: int | None = None, progress: bool = True,
                         record_edges: bool = False, learning: OnlineLearner | None = None,
-                        switches: dict[int, tuple[str, ...]] | None = None) -> dict:
+                        switches: dict[int, tuple[str, ...]] | None = None,
+                        on_frame: FrameListener | None = None) -> dict:
     """Track ``seq`` (first ``max_frames`` frames); returns the trajectory and timing, and with
     ``record_edges`` the matches the solver used (``edges``: the last round of every 4th frame,
     see EdgeLog). With ``learning`` its started modules learn while tracking; ``switches``
-    start and stop them at frames (see ``_track``)."""
+    start and stop them at frames; ``on_frame`` listens to every tracked frame (see
+    ``_track``)."""
     cam = seq.camera
     vo = VisualOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height), config,
                         record_edges=record_edges, learning=learning)
-    return _track(seq, vo, max_frames, progress, with_imu=False, switches=switches)
+    return _track(seq, vo, max_frames, progress, with_imu=False, switches=switches,
+                  on_frame=on_frame)
 
 
 def imu_params_of(seq: Sequence) -> ImuNoise:
@@ -131,17 +143,20 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
                         record_edges: bool = False, bias_net: BiasNet | None = None,
                         learning: OnlineLearner | None = None,
                         switches: dict[int, tuple[str, ...]] | None = None,
-                        bias_source: BiasSource | None = None) -> dict:
+                        bias_source: BiasSource | None = None,
+                        on_frame: FrameListener | None = None) -> dict:
     """Track ``seq`` with visual-inertial odometry; returns the metric trajectory of every
     frame, the keyframe states, the initialisation record and timings. With ``learning`` its
     started modules learn while tracking; ``switches`` start and stop them at frames;
-    ``bias_source`` replaces the bias GRU's prediction (learned-bias mode; analysis)."""
+    ``bias_source`` replaces the bias GRU's prediction (learned-bias mode; analysis);
+    ``on_frame`` listens to every tracked frame (see ``_track``)."""
     cam = seq.camera
     vio = VisualInertialOdometry(frontend, cam.intrinsics, seq.T_bc, (cam.width, cam.height),
                                  imu_params_of(seq), config, bias_net=bias_net,
                                  record_edges=record_edges, learning=learning,
                                  bias_source=bias_source)
-    out = _track(seq, vio, max_frames, progress, with_imu=True, switches=switches)
+    out = _track(seq, vio, max_frames, progress, with_imu=True, switches=switches,
+                 on_frame=on_frame)
     out.update(init=vio.init, init_attempts=vio.init_attempts,
                reinitialisations=vio.reinitialisations,
                zero_velocity_frames=vio.zero_velocity_frames,
