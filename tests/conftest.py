@@ -13,6 +13,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # see scripts/_bootstrap.py
 
 import pytest
 from helpers import EUROC_IMU_GT, EUROC_MH01, require
+from hypothesis import settings
+
+# No per-example wall-clock deadline: machines here differ in speed by 3x (tests/README rule:
+# no test waits on the wall clock).
+settings.register_profile("avio", deadline=None)
+settings.load_profile("avio")
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ KEYS = ["windows", "max_trans_diff_m", "max_rot_diff_rad", "max_vel_diff_mps", "
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "scripts/compare_solvers.py", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.slow

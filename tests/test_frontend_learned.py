@@ -71,7 +71,7 @@ def test_eval_script_reports_both_frontends(tmp_path: Path) -> None:
     cmd = [sys.executable, str(REPO / "scripts" / "eval_frontend.py"), "--data",
            str(tmp_path / "data"), "--json", str(out), "--frontend", "both", "--weights",
            str(tmp_path / "w.safetensors"), "--clips", "2", "--clip-len", "3", "--patches", "12"]
-    res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     report = json.loads(out.read_text())
     assert report["weights"]["steps"] == 3  # all phases of a fine-tuned file, not the last one

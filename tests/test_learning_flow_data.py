@@ -87,7 +87,7 @@ def test_agrees_with_the_shared_reader_on_generated_data(tmp_path: Path) -> None
     cmd = [sys.executable, str(repo / "scripts" / "make_synthetic.py"), "--out", str(out),
            "--seconds", "1", "--seed", "3", "--width", "160", "--height", "96", "--no-progress",
            "--workers", "1"]
-    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     mine = read_flow_sequence(out)
     with open_sequence(out) as seq:

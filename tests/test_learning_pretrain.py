@@ -128,7 +128,7 @@ def test_torchrun_two_gloo_processes(data: Path, tmp_path: Path) -> None:
            str(REPO / "scripts" / "pretrain.py"), "--data", str(data), "--out", str(out),
            "--steps", "2", "--clip-len", "3", "--crop", "128", "64", "--updates", "1",
            "--checkpoint-every", "1", "--no-resume"]
-    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     prog = json.loads((out / "progress.json").read_text())
     assert prog["world_size"] == 2 and prog["steps"] == 2

@@ -28,7 +28,7 @@ def test_missing_input_is_a_clear_error(tmp_path: Path, argv: list[str]) -> None
     bad = tmp_path / "no_such_sequence"
     args = [a.format(bad=bad, tmp=tmp_path) for a in argv]
     p = subprocess.run([sys.executable, f"scripts/{args[0]}", *args[1:]], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr
     assert str(bad) in p.stderr

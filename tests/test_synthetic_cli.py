@@ -123,13 +123,13 @@ def test_cli_prints_summary(tmp_path):
     cmd = [sys.executable, str(REPO / "scripts" / "make_synthetic.py"), "--out", str(out),
            "--preset", "tumvi_like", "--seconds", "1", "--seed", "3", "--width", "64",
            "--height", "40", "--texture-size", "64", "--scene", "corridor"]
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=120)
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
     assert summary["frames"] == 20 and summary["render_fps"] > 0
     assert summary["scene"] == "corridor" and summary["path_length_m"] >= 0
     assert "render" in res.stderr  # tqdm progress bar
-    again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=120)
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
     assert again.returncode == 2 and "exists" in again.stderr
 
 
