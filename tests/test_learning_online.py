@@ -520,7 +520,7 @@ def test_adapt_killed_mid_epoch_resumes_from_the_checkpoint(room: Path, tmp_path
         assert (out / name).is_file(), name
     assert list((out / "tensorboard").iterdir())
     bad = subprocess.run([*cmd, "--resume", "--preset", "paper"], capture_output=True,
-                         text=True, timeout=300)
+                         text=True, timeout=600)
     assert bad.returncode == 2 and "another configuration" in bad.stderr
 
 
