@@ -82,6 +82,32 @@ def print_config(config: object) -> int:
     return 0
 
 
+def add_bag_args(parser: argparse.ArgumentParser, groundtruth: bool = False) -> None:
+    """``--image-topic``, ``--imu-topic`` and ``--gt-topic`` of a ROS bag, the same in every
+    command that reads sequences; with ``groundtruth`` also ``--groundtruth FILE`` (commands of
+    one sequence). :func:`sequence_kwargs` turns them into ``open_sequence`` arguments."""
+    parser.add_argument("--image-topic", default=None,
+                        help="ROS bag: image topic (default: the bag's only image topic)")
+    parser.add_argument("--imu-topic", default=None,
+                        help="ROS bag: IMU topic (default: the bag's only IMU topic)")
+    parser.add_argument("--gt-topic", default=None,
+                        help="ROS bag: ground-truth pose topic (PoseStamped, TransformStamped "
+                             "or Odometry; default: none)")
+    if groundtruth:
+        parser.add_argument("--groundtruth", default=None, metavar="FILE",
+                            help="ground truth: ASL data.csv or TUM .txt (default: an ASL "
+                                 "folder's own)")
+
+
+def sequence_kwargs(args: argparse.Namespace) -> dict[str, str | None]:
+    """The ``open_sequence`` keyword arguments of :func:`add_bag_args`' options."""
+    kw = {"image_topic": args.image_topic, "imu_topic": args.imu_topic,
+          "gt_topic": args.gt_topic}
+    if hasattr(args, "groundtruth"):
+        kw["groundtruth"] = args.groundtruth
+    return kw
+
+
 def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: str,
                               tracking: bool = True) -> None:
     """``--weights``, ``--iterations`` and ``--input-size`` of the learned front end, the same in

@@ -1,6 +1,7 @@
-"""Summarise a sequence (ASL folder or ROS1 bag): frames, rates, camera, ground truth.
+"""Summarise a sequence (ASL folder, ROS1 or ROS 2 bag): frames, rates, camera, ground truth.
 
 python scripts/inspect_sequence.py PATH [--calib FILE] [--groundtruth FILE] [--json [PATH]]
+python scripts/inspect_sequence.py BAG --calib FILE [--image-topic T] [--imu-topic T] [--gt-topic T]
 python scripts/inspect_sequence.py --data PATH ...
 """
 
@@ -12,6 +13,7 @@ import sys
 
 import _bootstrap  # noqa: F401
 
+from avio.cli import add_bag_args, sequence_kwargs
 from avio.data import open_sequence
 from avio.data.sequence import DEFAULT_MAX_IMU_GAP_S
 from avio.errors import AvioError
@@ -29,11 +31,12 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("path", nargs="?", help="ASL sequence folder (containing mav0) or ROS1 .bag")
+    ap.add_argument("path", nargs="?", help="ASL sequence folder (containing mav0), ROS1 .bag, "
+                                            "ROS 2 bag folder or its .db3 / .mcap file")
     ap.add_argument("--data", help="the same as PATH (the option every script takes)")
     ap.add_argument("--calib", help="cam0 sensor.yaml or Kalibr camchain.yaml (needed for bags)")
     ap.add_argument("--camera-model", choices=("radtan", "equidistant"), help="distortion model")
-    ap.add_argument("--groundtruth", help="ground truth: ASL data.csv or TUM .txt")
+    add_bag_args(ap, groundtruth=True)
     ap.add_argument("--imu-calib", help="IMU noise YAML (default: found beside the data)")
     ap.add_argument("--resize", type=parse_size, help="output size WIDTHxHEIGHT")
     ap.add_argument("--max-imu-gap", type=float, default=DEFAULT_MAX_IMU_GAP_S,
@@ -50,10 +53,10 @@ def main(argv: list[str] | None = None) -> int:
             args.path,
             calib=args.calib,
             camera_model=args.camera_model,
-            groundtruth=args.groundtruth,
             imu_calib=args.imu_calib,
             resize=args.resize,
             max_imu_gap_s=args.max_imu_gap,
+            **sequence_kwargs(args),
         ) as seq:
             info = seq.summary()
     except AvioError as exc:

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers.asl import copy_euroc_excerpt, make_asl
+from helpers.asl import assert_same_sequences, copy_euroc_excerpt, make_asl
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -72,20 +72,6 @@ def write_bag_from_folder(
         for t, kind, msg in msgs:
             w.write(conns[kind], t, TS.serialize_ros1(msg, IMAGE if kind == "img" else IMU))
     return bag
-
-
-def assert_same_sequences(a, b) -> None:
-    assert len(a) == len(b)
-    np.testing.assert_array_equal(a.frame_times_ns, b.frame_times_ns)
-    np.testing.assert_array_equal(a.T_bc, b.T_bc)
-    assert a.camera == b.camera and a.imu_noise == b.imu_noise
-    for fa, fb in zip(a, b, strict=True):
-        assert fa.index == fb.index and fa.t_ns == fb.t_ns
-        np.testing.assert_array_equal(fa.image, fb.image)
-        np.testing.assert_array_equal(fa.imu.t_ns, fb.imu.t_ns)
-        np.testing.assert_array_equal(fa.imu.gyro, fb.imu.gyro)
-        np.testing.assert_array_equal(fa.imu.acc, fb.imu.acc)
-    assert a.summary()["frames"] == b.summary()["frames"]
 
 
 def test_real_excerpt_bag_reads_identical_to_folder(mh01: Path, tmp_path: Path) -> None:

@@ -37,7 +37,8 @@ def test_mh01_excerpt_reads_600_frames_with_tiling_imu(mh01: Path) -> None:
     assert s["camera_hz"] == pytest.approx(20.0, abs=1e-3)
     assert s["imu_hz"] == pytest.approx(200.0, abs=1e-2)
     assert s["resolution"] == [752, 480] and s["camera_model"] == "pinhole-radtan"
-    assert s["has_groundtruth"] and s["groundtruth_has_biases"]
+    # the real-IMU excerpt's ground truth is the dataset's poses only (8 columns, data README)
+    assert s["has_groundtruth"] and s["groundtruth_has_biases"] is False
     assert 4.0 < s["path_length_m"] < 8.0  # README: "moves ... over about 6 m"
     json.dumps(s)  # JSON-ready
     assert seq.imu_noise is not None and seq.imu_noise.gyro_noise_density == pytest.approx(

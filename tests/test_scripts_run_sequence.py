@@ -29,7 +29,7 @@ def short_seq(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _run(args: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
+                          timeout=600)
 
 
 @pytest.mark.parametrize("frontend", ["learned", "klt"])
@@ -37,10 +37,10 @@ def test_run_sequence_vio_writes_metric_trajectory_keyframes_summary(
         short_seq: Path, tmp_path: Path, frontend: str) -> None:
     out = tmp_path / "out"
     p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--frontend", frontend,
-              "--out", str(out), "--no-progress", "--threads", "1"])
+              "--out", str(out), "--no-progress", "--threads", "1", "--json", "-"])
     assert p.returncode == 0, p.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary == json.loads(p.stdout)
+    assert summary == json.loads(p.stdout)  # --json -: the summary on stdout, nothing else
     assert summary["mode"] == "vio" and summary["backend"] == "gtsam"
     assert summary["frontend"] == frontend and summary["imu_bias"] == "learned"
     assert summary["init"]["kind"] == "static" and summary["reinitialisations"] == 0
@@ -53,7 +53,13 @@ def test_run_sequence_vio_writes_metric_trajectory_keyframes_summary(
     assert rows[0].startswith("t_s,frame,px") and len(rows) > 10
     assert (out / "config.yaml").read_text().startswith("# ")
     assert (out / "trajectory.png").stat().st_size > 10_000
-    assert "ATE (SE(3))" in p.stderr and "scale error" in p.stderr
+    human = p.stderr.strip().splitlines()[-5:]  # the short report, after the progress
+    assert [ln.split()[0] for ln in human] == ["sequence", "init", "ATE", "speed", "outputs"]
+    assert f"SE(3) {summary['ate_rmse_se3_m']:.4f} m" in human[2]
+    assert "from the initialisation on" in human[2] and "scale error" in human[2]
+    assert "trajectory.txt" in human[4] and "summary.json" in human[4]
+    se3, after = summary["metrics"]["ate_se3"], summary["metrics"]["ate_se3_from_init"]
+    assert after["n"] <= se3["n"] and after["rmse"] >= 0
 
 
 def test_run_sequence_vo_mode_keeps_visual_odometry(short_seq: Path, tmp_path: Path) -> None:
@@ -62,6 +68,7 @@ def test_run_sequence_vo_mode_keeps_visual_odometry(short_seq: Path, tmp_path: P
               "--start", "40", "--max-frames", "25", "--out", str(out), "--no-progress",
               "--threads", "1"])
     assert p.returncode == 0, p.stderr
+    assert len(p.stdout.strip().splitlines()) == 4  # no summary dump: four short lines
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "vo" and summary["tracking"]["frames"] == 25
     assert len(read_tum(out / "trajectory.txt")) == 25

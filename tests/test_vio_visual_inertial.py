@@ -166,7 +166,7 @@ def test_skipped_frames_are_never_read_and_a_broken_frame_is_left_out(room: Path
     def run(broken: int | None) -> tuple[dict, dict, list[int]]:
         with open_sequence(room, start=40, stop=110) as seq:
             reads: list[int] = []
-            image = seq.image
+            image = seq.raw_image  # what the runner reads (the stream undistorts)
 
             def read(i: int) -> np.ndarray:
                 reads.append(i)
@@ -174,7 +174,7 @@ def test_skipped_frames_are_never_read_and_a_broken_frame_is_left_out(room: Path
                     raise ImageError(seq.path / f"{i}.png", "corrupt PNG data")
                 return image(i)
 
-            seq.image = read  # type: ignore[method-assign]
+            seq.raw_image = read  # type: ignore[method-assign]
             result = run_visual_inertial(seq, OracleFrontend(seq), VioConfig(), progress=False)
             return result, evaluate_run(result, seq), reads
 

@@ -20,7 +20,14 @@ import json
 import sys
 from pathlib import Path
 
-from avio.cli import add_config_args, parse_config, print_config, run_main
+from avio.cli import (
+    add_bag_args,
+    add_config_args,
+    parse_config,
+    print_config,
+    run_main,
+    sequence_kwargs,
+)
 
 # option dest -> AdaptConfig key
 _KEYS = {"epochs": "epochs", "modules": "modules", "mode": "mode", "preset": "preset",
@@ -34,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval", nargs="+", default=[], metavar="DIR",
                     help="sequences evaluated after epochs, never learned on")
     ap.add_argument("--calib", help="sensor.yaml / camchain (needed for a ROS bag)")
+    add_bag_args(ap)
     ap.add_argument("--out", required=False, help="output folder")
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--modules", type=lambda s: tuple(x for x in s.split(",") if x),
@@ -91,11 +99,12 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(d).exists():
             raise DataError(d, "sequence not found")
     rows = adapt(a.data, a.eval, cfg, a.out, a.weights, a.bias_weights, resume=a.resume,
-                 progress=not a.no_progress, calib=a.calib)
+                 progress=not a.no_progress, calib=a.calib, topics=sequence_kwargs(a))
     result = {"log": rows}
     if a.ablation:
         result["ablation"] = ablation([a.data, *a.eval], a.out, cfg, a.trials, a.weights,
-                                      progress=not a.no_progress, calib=a.calib)["summary"]
+                                      progress=not a.no_progress, calib=a.calib,
+                                      topics=sequence_kwargs(a))["summary"]
         print((Path(a.out) / "ablation.md").read_text(), file=sys.stderr)
     print(json.dumps(result, indent=2, default=str))
     return 0

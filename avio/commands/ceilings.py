@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from avio.cli import run_main
+from avio.cli import add_bag_args, run_main, sequence_kwargs
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--data", nargs="+", required=True, metavar="DIR",
                     help="sequences with ground truth (ASL folders or ROS bags)")
     ap.add_argument("--calib", help="sensor.yaml / camchain (needed for a ROS bag)")
+    add_bag_args(ap)
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--trials", type=int, default=3, help="seeds (patch choice) per row")
     ap.add_argument("--methods", type=lambda s: tuple(x for x in s.split(",") if x),
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             raise DataError(d, "sequence not found")
     cfg = load_config(a.config, AdaptConfig, {"max_frames": a.max_frames})
     doc = ceilings(a.data, a.out, cfg, a.trials, a.weights, progress=not a.no_progress,
-                   calib=a.calib, methods=a.methods)
+                   calib=a.calib, methods=a.methods, topics=sequence_kwargs(a))
     print((Path(a.out) / "ceilings.md").read_text(), file=sys.stderr)
     print(json.dumps(doc["summary"], indent=2))
     return 0

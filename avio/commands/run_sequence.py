@@ -3,9 +3,11 @@
 With no arguments it renders (or reuses) the built-in synthetic sequence and tracks it with the
 shipped front-end weights, the bias GRU and the GTSAM sliding window. Outputs in --out:
 trajectory.txt (TUM, every frame, body = IMU frame, metric, world z up), keyframes.csv
-(keyframe poses, velocities, biases), summary.json, trajectory.png (with ground truth) and the
-config used (config.yaml). ``--mode vo`` runs the visual-only odometry (scale-free: judge it by
-the Sim(3) ATE).
+(keyframe poses, velocities, biases), summary.json, trajectory.png (with ground truth), the
+map (points.ply: the converged keyframe patches, avio.vio.keyframe_map; map.png its top view)
+and the config used (config.yaml). ``--viewer`` shows the run live in rerun, ``--rerun-save
+run.rrd`` records it (avio.viewer; the extra avio[viewer]). ``--mode vo`` runs the
+visual-only odometry (scale-free: judge it by the Sim(3) ATE).
 
   python scripts/run_sequence.py
   python scripts/run_sequence.py --data ../shared/data/euroc/MH_01_easy_frames_100-699
@@ -21,7 +23,7 @@ import resource
 import sys
 from pathlib import Path
 
-from avio.cli import add_learned_frontend_args
+from avio.cli import add_bag_args, add_learned_frontend_args, sequence_kwargs
 from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
 
 MODES = ("vio", "vo")
@@ -32,6 +34,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", help="ASL folder or ROS bag (default: the built-in synthetic one)")
     ap.add_argument("--calib", help="sensor.yaml / camchain (needed for a ROS bag)")
+    add_bag_args(ap, groundtruth=True)
     ap.add_argument("--preset", default=DEFAULT_PRESET, help="preset of the default sequence")
     ap.add_argument("--seconds", type=float, default=DEFAULT_SECONDS)
     ap.add_argument("--seed", type=int, default=None,
@@ -66,10 +69,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="frame at which learning stops (default: the end)")
     ap.add_argument("--learning-preset", default="cpu", help="learning schedule: cpu or paper")
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
-    ap.add_argument("--json", help="also write the summary here")
+    ap.add_argument("--json", metavar="PATH",
+                    help="also write summary.json here; '-': print it on stdout (the human "
+                         "lines then go to stderr)")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--viewer", action="store_true",
+                    help="show the run live in a spawned rerun viewer (needs a display and "
+                         "avio[viewer])")
+    ap.add_argument("--rerun-save", metavar="FILE.rrd", default=None,
+                    help="record the run for rerun into this file (open it with 'rerun FILE')")
     return ap.parse_args(argv)
 
 
@@ -140,8 +150,54 @@ def _reused_fraction(frontend: object) -> float | None:
     return cache.hits / cache.edges if cache is not None and cache.edges else None
 
 
+def _viewer(args: argparse.Namespace, seq: object, collector: object):  # noqa: ANN202
+    """The rerun listener of --viewer / --rerun-save; None without them."""
+    if not (args.viewer or args.rerun_save):
+        return None
+    from avio.viewer import open_rerun  # the optional extra avio[viewer]: only when asked for
+
+    return open_rerun(seq.camera, seq.T_bc, seq.image, collector, spawn=args.viewer,
+                      save=args.rerun_save)
+
+
+def _listeners(*listeners: object):  # noqa: ANN202 - a FrameListener
+    """One frame listener calling each of ``listeners`` that is not None."""
+    live = [f for f in listeners if f is not None]
+
+    def on_frame(i: int, tracker: object) -> None:
+        for f in live:
+            f(i, tracker)
+
+    return on_frame
+
+
+def _write_map(collector: object, seq: object, est: object, out: Path, align: str,
+               title: str | None) -> dict:
+    """points.ply (the converged map, grey from the keyframe images) and, with a ``title``,
+    map.png; the map's entry of summary.json."""
+    from avio.data.ply import write_ply
+    from avio.eval.plot import plot_map
+    from avio.eval.trajectory import Trajectory
+
+    collector.finish()
+    times = seq.frame_times_ns
+    points = collector.points(lambda t_ns: seq.image(int(times.searchsorted(t_ns))))
+    ply = write_ply(out / "points.ply", points.xyz, points.grey,
+                    comments=("avio map: converged keyframe patches, world frame",))
+    info = {"points": len(points), "keyframes": collector.keyframes, "ply": str(ply),
+            "criteria": dataclasses.asdict(collector.cfg)}
+    if title is not None:
+        gt = Trajectory.from_groundtruth(seq.groundtruth) if seq.groundtruth is not None else None
+        info["plot"] = str(plot_map(out / "map.png", points.xyz, est, gt, align, title))
+    return info
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.viewer:  # before anything loads: without a display, one line and exit 2
+        from avio.viewer import check_display
+
+        check_display()
 
     from avio.config_io import config_to_dict, write_config_yaml
     from avio.data import open_sequence
@@ -151,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     from avio.io_utils import atomic_write_text
     from avio.learning.bias_net import BiasNet
     from avio.threads import set_threads
+    from avio.vio.keyframe_map import MapCollector
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_odometry import VoConfig
 
@@ -175,11 +232,14 @@ def main(argv: list[str] | None = None) -> int:
                       "Tracking options of this run; rerun it with --config <this file>")
     vio = args.mode == "vio"
     metrics = None
-    with open_sequence(path, calib=args.calib, start=args.start) as seq:
+    with open_sequence(path, calib=args.calib, start=args.start, **sequence_kwargs(args)) as seq:
+        collector = MapCollector()
+        viewer = _viewer(args, seq, collector)
+        on_frame = _listeners(collector.on_frame, viewer.on_frame if viewer else None)
         if vio:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
                                          progress=not args.no_progress, bias_net=bias_net,
-                                         learning=learner, switches=switches)
+                                         learning=learner, switches=switches, on_frame=on_frame)
         else:
             # Visual only keeps its own keyframing (no IMU: the gap is unbounded, VoConfig's
             # default; the VIO config's gap of 3 would change the VO numbers).
@@ -187,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
                                          max_keyframe_gap=VoConfig.max_keyframe_gap)
             result = run_visual_odometry(seq, frontend, vo_cfg, args.max_frames,
                                          progress=not args.no_progress, learning=learner,
-                                         switches=switches)
+                                         switches=switches, on_frame=on_frame)
         traj_path = save_trajectory(result, out / "trajectory.txt")
         fps = result["frames"] / result["wall_s"]
         summary = {
@@ -214,6 +274,16 @@ def main(argv: list[str] | None = None) -> int:
             write_keyframes(out / "keyframes.csv", result["keyframes"])
         if learner is not None:
             summary["learning"] = _save_learned(learner, frontend, bias_net, out, args)
+        est = Trajectory(result["t_ns"], result["p_wb"], result["R_wb"])
+        summary["map"] = _write_map(collector, seq, est, out, "se3" if vio else "sim3",
+                                    None if args.no_plot else f"{Path(path).name}, map, "
+                                    f"{args.mode.upper()}, {args.frontend} front end")
+        if viewer is not None:
+            gt = (Trajectory.from_groundtruth(seq.groundtruth)
+                  if seq.groundtruth is not None else None)
+            viewer.finish(est, gt, "se3" if vio else "sim3", collector.points().xyz)
+            viewer.close()
+            summary["rerun"] = {"frames": viewer.frames, "file": args.rerun_save}
         metrics = evaluate_run(result, seq)
         if metrics is not None:
             summary["metrics"] = metrics
@@ -223,7 +293,6 @@ def main(argv: list[str] | None = None) -> int:
             if not args.no_plot:
                 from avio.eval.plot import plot_trajectory
 
-                est = Trajectory(result["t_ns"], result["p_wb"], result["R_wb"])
                 align = "se3" if vio else "sim3"
                 png = plot_trajectory(out / "trajectory.png", est,
                                       Trajectory.from_groundtruth(seq.groundtruth), align,
@@ -232,16 +301,43 @@ def main(argv: list[str] | None = None) -> int:
                 summary["plot"] = str(png)
     text = json.dumps(summary, indent=2, default=str)
     atomic_write_text(out / "summary.json", text + "\n")
-    if args.json:
+    if args.json == "-":
+        print(text)
+    elif args.json:
         atomic_write_text(args.json, text + "\n")
-    print(text)
-    if metrics is not None:
-        print(f"ATE (SE(3)) {summary['ate_rmse_se3_m']:.4f} m, Sim(3) "
-              f"{summary['ate_rmse_sim3_m']:.4f} m, scale error "
-              f"{100 * summary['scale_error']:.1f} %, {fps:.1f} frames/s", file=sys.stderr)
-    else:
-        print(f"{result['frames']} frames, {fps:.1f} frames/s (no ground truth)", file=sys.stderr)
+    print("\n".join(report_lines(summary, out)), file=sys.stderr if args.json == "-" else None)
     return 0
+
+
+def report_lines(summary: dict, out: Path) -> list[str]:
+    """What a user reads after a run: the sequence, the initialisation, the accuracy, the
+    speed and where the files went (the full record is summary.json)."""
+    seq = summary["sequence"]
+    lines = [f"sequence  {Path(seq['path']).name}: {summary['tracking']['frames']} frames "
+             f"tracked of {seq['frames']} ({seq['duration_s']:.1f} s), "
+             f"{summary['mode'].upper()}, {summary['frontend']} front end"
+             + (f", {summary['backend']} window" if summary["mode"] == "vio" else "")]
+    if summary["mode"] == "vio":
+        init = summary.get("init")
+        lines.append("init      " + (f"{init['kind']} at frame {init['frame']} "
+                                      f"({init['t_s']:.2f} s)" if init else "never initialised")
+                     + f", {summary['reinitialisations']} re-initialisations")
+    metrics = summary.get("metrics")
+    if metrics is not None:
+        se3, sim3 = metrics["ate_se3"], metrics["ate_sim3"]
+        after = metrics.get("ate_se3_from_init")
+        lines.append(f"ATE       SE(3) {se3['rmse']:.4f} m over {se3['n']} poses"
+                     + (f" ({after['rmse']:.4f} m from the initialisation on)" if after else "")
+                     + f", Sim(3) {sim3['rmse']:.4f} m, scale error "
+                     f"{100 * summary['scale_error']:.1f} %")
+    else:
+        lines.append("ATE       no ground truth")
+    lines.append(f"speed     {summary['fps']:.1f} frames/s (tracking {summary['wall_s']:.1f} s, "
+                 f"start-up {summary['prepare_s']:.1f} s), peak memory "
+                 f"{summary['peak_rss_mb']:.0f} MB")
+    files = sorted(p.name for p in out.iterdir() if p.is_file())
+    lines.append(f"outputs   {out}{'' if str(out).endswith('/') else '/'}: {', '.join(files)}")
+    return lines
 
 
 def cli() -> None:

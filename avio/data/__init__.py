@@ -1,4 +1,4 @@
-"""Data layer: ASL folders and ROS1 bags as calibrated, undistorted frame streams with IMU.
+"""Data layer: ASL folders and ROS1 / ROS 2 bags as calibrated, undistorted frame streams with IMU.
 
 Entry point: :func:`open_sequence`. Records: ``avio.data.types``.
 """

@@ -38,3 +38,12 @@ def imu_between(imu: ImuSamples, t0_ns: int, t1_ns: int) -> ImuSamples:
     gyro = np.concatenate([g0[None], imu.gyro[lo:hi], g1[None]])
     acc = np.concatenate([a0[None], imu.acc[lo:hi], a1[None]])
     return ImuSamples(t, gyro, acc)
+
+
+def imu_of_frame(imu: ImuSamples, t_prev_ns: int | None, t_ns: int) -> ImuSamples:
+    """The IMU a frame at ``t_ns`` carries: from the previous frame's time ``t_prev_ns`` with
+    interpolated ends, or one sample interpolated at ``t_ns`` for the first frame (None)."""
+    if t_prev_ns is None:
+        g, a = interpolate_imu(imu, t_ns)
+        return ImuSamples(np.array([t_ns], dtype=np.int64), g[None], a[None])
+    return imu_between(imu, t_prev_ns, t_ns)

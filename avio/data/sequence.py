@@ -1,4 +1,5 @@
-"""One interface over ASL folders (EuRoC, TUM-VI, synthetic) and ROS1 bags: ``open_sequence``.
+"""One interface over ASL folders (EuRoC, TUM-VI, synthetic) and ROS1 / ROS 2 bags:
+``open_sequence``.
 
 A :class:`Sequence` holds the timestamps, the IMU log, the calibration and the ground truth;
 images are read, undistorted and resized only when a frame is asked for (full sequences are
@@ -33,9 +34,9 @@ import numpy as np
 from avio.data.calibration import CameraCalibration, read_camera_calibration
 from avio.data.csv_io import read_groundtruth, read_imu_csv, read_imu_noise, read_yaml
 from avio.data.images import check_image_file, read_png, to_gray8
-from avio.data.imu_interp import imu_between, interpolate_imu
+from avio.data.imu_interp import imu_of_frame
 from avio.data.imu_repair import bridge_gaps, warn
-from avio.data.rosbag import RosbagSource
+from avio.data.rosbag import RosbagSource, bag_path
 from avio.data.types import Frame, GroundTruth, ImuNoise, ImuSamples, PinholeCamera
 from avio.data.undistort import Undistorter
 from avio.errors import (
@@ -416,11 +417,8 @@ class Sequence:
 
     def imu_for_frame(self, i: int) -> ImuSamples:
         """IMU from frame ``i - 1`` to frame ``i`` with interpolated ends; one sample for i = 0."""
-        t = int(self.frame_times_ns[i])
-        if i == 0:
-            g, a = interpolate_imu(self.imu, t)
-            return ImuSamples(np.array([t], dtype=np.int64), g[None], a[None])
-        return imu_between(self.imu, int(self.frame_times_ns[i - 1]), t)
+        prev = None if i == 0 else int(self.frame_times_ns[i - 1])
+        return imu_of_frame(self.imu, prev, int(self.frame_times_ns[i]))
 
     def _make_frame(self, i: int, raw_image: np.ndarray) -> Frame:
         k = int(self._raw[i])
@@ -455,6 +453,17 @@ class Sequence:
         a tracker reads once it knows it needs the frame."""
         k = int(self._raw[self._index(i)])
         return self._undistort.image(self._source.read_image(k), self._source.image_name(k))
+
+    def raw_image(self, i: int) -> np.ndarray:
+        """The image of frame ``i`` as recorded (grey, not undistorted): what a live camera
+        hands to the streaming API (``avio.vio.stream``), which undistorts it by
+        :attr:`undistorter`."""
+        return self._source.read_image(int(self._raw[self._index(i)]))
+
+    @property
+    def undistorter(self) -> Undistorter:
+        """The undistortion (and resize) of this sequence's raw images."""
+        return self._undistort
 
     def __iter__(self) -> Iterator[Frame]:
         for i, raw in enumerate(self._source.iter_images(self._raw)):
@@ -527,27 +536,35 @@ def open_sequence(
     max_imu_gap_s: float | None = DEFAULT_MAX_IMU_GAP_S,
     start: int = 0,
     stop: int | None = None,
-    image_topic: str = "/cam0/image_raw",
-    imu_topic: str = "/imu0",
+    image_topic: str | None = None,
+    imu_topic: str | None = None,
+    gt_topic: str | None = None,
 ) -> Sequence:
-    """Open an ASL folder or a ROS1 ``.bag`` (which needs ``calib``) as a :class:`Sequence`.
+    """Open an ASL folder or a ROS bag (which needs ``calib``) as a :class:`Sequence`.
 
-    ``camera_model`` ('radtan' or 'equidistant') overrides the distortion model of the file;
-    ``resize`` is the output (width, height); ``groundtruth`` a CSV/TUM file (default: the
-    folder's own); ``imu_calib`` an IMU noise YAML (default: found beside the data).
+    A bag is a ROS1 ``.bag``, a ROS 2 bag folder (with ``metadata.yaml``) or its ``.db3`` /
+    ``.mcap`` file. ``camera_model`` ('radtan' or 'equidistant') overrides the distortion model
+    of the file; ``resize`` is the output (width, height); ``groundtruth`` a CSV/TUM file
+    (default: the folder's own); ``imu_calib`` an IMU noise YAML (default: found beside the
+    data). Bags only: ``image_topic`` / ``imu_topic`` (default: the bag's only image / IMU
+    topic) and ``gt_topic``, a pose topic read as the ground truth.
     """
     path = Path(path)
     if not path.exists():
         raise DataError(path, "no such file or folder")
+    if gt_topic is not None and groundtruth is not None:
+        raise ConfigError("give the ground truth once: groundtruth (a file) or gt_topic")
     mav0: Path | None = None
-    if path.is_file():
-        if path.suffix.lower() != ".bag":
-            raise DataError(path, "expected an ASL folder or a ROS1 .bag file")
+    bag = bag_path(path)
+    if bag is not None:
         if calib is None:
             raise CalibrationError(
                 path, "a ROS bag carries no calibration: pass calib (--calib), a sensor.yaml"
             )
-        source: FrameSource = RosbagSource(path, image_topic=image_topic, imu_topic=imu_topic)
+        source: FrameSource = RosbagSource(bag, image_topic=image_topic, imu_topic=imu_topic)
+    elif path.is_file():
+        raise DataError(path, "expected an ASL folder, a ROS 2 bag folder or a "
+                              ".bag / .db3 / .mcap file")
     else:
         mav0 = asl_mav0(path)
         source = AslFolderSource(path)
@@ -558,6 +575,9 @@ def open_sequence(
         if gt_path is None and mav0 is not None:
             gt_path = find_groundtruth(mav0)
         gt = read_groundtruth(gt_path) if gt_path is not None else None
+        if gt_topic is not None and isinstance(source, RosbagSource):
+            gt = source.read_groundtruth(gt_topic)
+            gt_path = Path(f"{source.path}:{gt_topic}")
         noise_path = Path(imu_calib) if imu_calib is not None else find_imu_noise(mav0, calib_path)
         noise = read_imu_noise(noise_path) if noise_path is not None else None
         return Sequence(

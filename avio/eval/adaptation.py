@@ -267,11 +267,14 @@ def _save_weights(out: Path, pred: Predictors, cfg: AdaptConfig, epoch: int, dat
 
 def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str | Path,
           weights: str | Path | None = None, bias_weights: str | Path | None = None,
-          resume: bool = False, progress: bool = True, calib: str | Path | None = None
-          ) -> list[dict]:
+          resume: bool = False, progress: bool = True, calib: str | Path | None = None,
+          topics: Mapping[str, str | None] | None = None) -> list[dict]:
     """Adapt on ``data`` for ``cfg.epochs`` epochs, evaluating ``evals`` (never learned on);
-    returns the log rows. See the module docstring for what is written to ``out``."""
+    returns the log rows. See the module docstring for what is written to ``out``. ``calib``
+    and ``topics`` (``open_sequence``'s ``image_topic``, ``imu_topic``, ``gt_topic``) are for
+    ROS bags."""
     data, out = Path(data), Path(out)
+    open_kw = {"calib": calib, **(topics or {})}
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT_FILE
     fingerprint = _config_fingerprint(cfg, data)
@@ -282,7 +285,7 @@ def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str 
             raise ConfigError(f"{ckpt_path}: was written by another configuration or sequence; "
                               f"resume with the same options, or use another --out")
     pred = load_predictors(weights, bias_weights)
-    with open_sequence(data, calib=calib) as seq:
+    with open_sequence(data, **open_kw) as seq:
         noise = imu_params_of(seq)
     learner = OnlineLearner(pred.net.update if "visual" in cfg.modules else None,
                             pred.bias_net if "imu" in cfg.modules else None, noise, cfg.schedule,
@@ -296,7 +299,7 @@ def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str 
     board = _Board(out / "tensorboard", purge_step=None if state is None else done + 1)
     try:
         for epoch in range(done + 1, cfg.epochs + 1):
-            rows += _epoch(epoch, data, evals, cfg, pred, learner, out, board, progress, calib)
+            rows += _epoch(epoch, data, evals, cfg, pred, learner, out, board, progress, open_kw)
             try:  # each file atomic: a failed write (disk full) leaves the previous one
                 _save_weights(out, pred, cfg, epoch, data, rows)
                 write_log(out / "adapt_log.csv", rows)
@@ -309,20 +312,20 @@ def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str 
                                      f"previous epoch's files are intact") from None
     finally:
         board.close()
-    plot_adaptation(out, rows, data)
+    plot_adaptation(out, rows, data, open_kw)
     return rows
 
 
 def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pred: Predictors,
            learner: OnlineLearner, out: Path, board: _Board, progress: bool,
-           calib: str | Path | None) -> list[dict]:
+           open_kw: Mapping[str, Any]) -> list[dict]:
     """Epoch 0: the pre-trained system, no learning; later: one learning pass; then the
     evaluation sequences when due. Returns the epoch's log rows."""
     rows = []
     bias_in_ba = _bias_in_ba(cfg, epoch)
     imu_lr = None
     t0 = time.perf_counter()
-    with open_sequence(data, calib=calib) as seq:
+    with open_sequence(data, **open_kw) as seq:
         if epoch == 0:
             result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress)
             stats = None
@@ -342,7 +345,7 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
                      bias_in_ba, imu_lr))
     if evals and (epoch % cfg.eval_every == 0 or epoch == cfg.epochs):
         for ev in evals:
-            with open_sequence(ev, calib=calib) as seq:
+            with open_sequence(ev, **open_kw) as seq:
                 result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress)
             rows.append(_row(epoch, Path(ev).name, "eval", result, metrics, None, bias_in_ba,
                              None))
@@ -358,7 +361,8 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.4f}"
 
 
-def plot_adaptation(out: Path, rows: list[dict], data: Path) -> None:
+def plot_adaptation(out: Path, rows: list[dict], data: Path,
+                    open_kw: Mapping[str, Any] | None = None) -> None:
     """``ate_over_epochs.png`` (the paper's Fig. 4) and ``trajectory_before_after.png``
     (Fig. 5: epoch 0 and the last epoch's trajectories against ground truth)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -385,7 +389,7 @@ def plot_adaptation(out: Path, rows: list[dict], data: Path) -> None:
     epochs = sorted({r["epoch"] for r in rows if r["role"] == "adapt"})
     if len(epochs) < 2:
         return
-    with open_sequence(data) as seq:
+    with open_sequence(data, **(open_kw or {})) as seq:
         if seq.groundtruth is None:
             return
         gt = Trajectory.from_groundtruth(seq.groundtruth)
@@ -412,12 +416,14 @@ BASELINE = {"vio": "V_PT+I_RW", "vo": "V_PT (VO)"}
 
 def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: int,
              weights: str | Path | None = None, progress: bool = False,
-             calib: str | Path | None = None) -> dict:
+             calib: str | Path | None = None,
+             topics: Mapping[str, str | None] | None = None) -> dict:
     """Table 3 on ``seqs``: the pre-trained (PT) and adapted (AD, read from ``out``) visual
     predictor and bias model in every combination, ``trials`` seeds each; medians and the
     improvement over V_PT+I_RW (VIO, SE(3) ATE) and V_PT (visual only, Sim(3) ATE). Runs are
     kept in ``ablation.json`` as they finish, and a rerun skips those already there."""
     out = Path(out)
+    open_kw = {"calib": calib, **(topics or {})}
     pt = load_predictors(weights, None)
     ad = load_predictors(out / FRONTEND_FILE,
                          out / BIAS_FILE if (out / BIAS_FILE).is_file() else None)
@@ -435,7 +441,7 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 pred = Predictors((ad if v_ad else pt).net,
                                   (ad if bias == "ad" else pt).bias_net, pt.frontend_source, {})
                 run_cfg = dataclasses.replace(cfg, mode=mode, modules=("visual",))
-                with open_sequence(s, calib=calib) as seq:
+                with open_sequence(s, **open_kw) as seq:
                     result, metrics = track_once(seq, pred, run_cfg, bias != "rw", None,
                                                  seed=trial, progress=progress)
                 row = _row(0, name, mode, result, metrics, None, bias != "rw", None)
@@ -447,7 +453,7 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 _write_ablation(out, runs)
     pairs = {}
     for s in seqs:
-        with open_sequence(s, calib=calib) as seq:
+        with open_sequence(s, **open_kw) as seq:
             if seq.groundtruth is not None:
                 log.info("ablation %s: two-frame epipolar check of both visual predictors",
                          Path(s).name)

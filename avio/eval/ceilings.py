@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,8 @@ def _wrapper(targets: str, seq: Sequence):  # noqa: ANN202
 
 def ceilings(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: int,
              weights: str | Path | None = None, progress: bool = False,
-             calib: str | Path | None = None, methods: tuple[str, ...] | None = None) -> dict:
+             calib: str | Path | None = None, methods: tuple[str, ...] | None = None,
+             topics: Mapping[str, str | None] | None = None) -> dict:
     """Every available ceiling row (of ``methods``, default all) on ``seqs``, ``trials`` seeds
     each, with the pre-trained predictors; medians and improvement over V_PT+I_RW (SE(3)) or
     V_PT (VO) (Sim(3)) in ``ceilings.json`` / ``ceilings.md``. Runs are kept as they finish; a
@@ -89,7 +91,7 @@ def ceilings(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     runs: list[dict] = json.loads(path.read_text()).get("runs", []) if path.is_file() else []
     have = {(r["sequence"], r["method"], r["trial"]) for r in runs}
     for s in seqs:
-        with open_sequence(s, calib=calib) as seq:
+        with open_sequence(s, calib=calib, **(topics or {})) as seq:
             if seq.groundtruth is None:
                 raise GroundTruthError(s, "ceilings need ground truth")
             name = Path(s).name

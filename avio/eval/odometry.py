@@ -16,13 +16,19 @@ from avio.io_utils import atomic_write_text
 
 
 def evaluate_run(result: dict, seq: Sequence) -> dict | None:
-    """ATE (Sim(3) and SE(3)) and 1-m RPE of a run against the sequence's ground truth, and
-    the epipolar errors of its matches when they were recorded."""
+    """ATE (Sim(3) and SE(3); for VIO also SE(3) from the initialisation on, aligned on those
+    poses alone) and 1-m RPE of a run against the sequence's ground truth, and the epipolar
+    errors of its matches when they were recorded."""
     if seq.groundtruth is None:
         return None
     gt = Trajectory.from_groundtruth(seq.groundtruth)
     t, p, R = result["t_ns"], result["p_wb"], result["R_wb"]
     out = {"ate_sim3": ate(t, p, R, gt, align="sim3"), "ate_se3": ate(t, p, R, gt, align="se3")}
+    init = result.get("init")
+    if init is not None and "t_ns" in init:  # VIO: the poses from the initialisation on
+        keep = t >= init["t_ns"]
+        if keep.sum() >= 3:
+            out["ate_se3_from_init"] = ate(t[keep], p[keep], R[keep], gt, align="se3")
     span = (gt.t_ns >= t[0]) & (gt.t_ns <= t[-1])
     path = float(np.linalg.norm(np.diff(gt.p_wb[span], axis=0), axis=1).sum())
     out["groundtruth_path_m"] = path

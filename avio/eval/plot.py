@@ -1,9 +1,11 @@
-"""Trajectory plot: top view (x-y) and height over time, estimate against ground truth (PNG)."""
+"""Trajectory plot: top view (x-y) and height over time, estimate against ground truth (PNG);
+the map's top view with the trajectories (``plot_map``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from evo.core import metrics
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -72,6 +74,52 @@ def plot_trajectories(
     ax_z.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    atomic_write_with(path_png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    return path_png
+
+
+def plot_map(
+    path_png: str | Path,
+    xyz: np.ndarray,
+    est: Trajectory,
+    gt: Trajectory | None = None,
+    align: Align = "se3",
+    title: str | None = None,
+) -> Path:
+    """Top view (x-y) of map points ``xyz`` (N,3, coloured by height) with the estimated
+    trajectory; with ground truth both are first aligned to it as the estimate aligns (evo),
+    and it is drawn too. The view spans the trajectories and the central 98 % of the points.
+    Written atomically."""
+    path_png = Path(path_png)
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    p_est = est.p_wb
+    fig = Figure(figsize=(7.5, 6.5))
+    FigureCanvasAgg(fig)  # Agg canvas: no display, no pyplot global state
+    ax = fig.subplots()
+    if gt is not None:
+        _, est_al, info = associate_and_align(est.t_ns, est.p_wb, est.R_wb, gt, align)
+        R_a, t_a, s = np.asarray(info["rotation"]), np.asarray(info["translation"]), info["scale"]
+        xyz, p_est = s * xyz @ R_a.T + t_a, est_al.positions_xyz
+        ax.plot(gt.p_wb[:, 0], gt.p_wb[:, 1], "k-", lw=1.2, label="ground truth")
+    if len(xyz):
+        lo, hi = np.percentile(xyz[:, 2], [2, 98])
+        sc = ax.scatter(xyz[:, 0], xyz[:, 1], c=np.clip(xyz[:, 2], lo, hi), s=2, cmap="viridis",
+                        linewidths=0, label=f"map ({len(xyz)} points)")
+        fig.colorbar(sc, ax=ax, label="height z [m]", shrink=0.8)
+    ax.plot(p_est[:, 0], p_est[:, 1], "-", color="tab:red", lw=1.2,
+            label="estimate" + (f" ({align}-aligned)" if gt is not None else ""))
+    span = [p_est[:, :2]] + ([gt.p_wb[:, :2]] if gt is not None else [])
+    if len(xyz):
+        span.append(np.percentile(xyz[:, :2], [1, 99], axis=0))
+    box = np.concatenate(span)
+    pad = 0.05 * max(float(np.ptp(box[:, 0])), float(np.ptp(box[:, 1])), 0.1)
+    ax.set(xlim=(box[:, 0].min() - pad, box[:, 0].max() + pad),
+           ylim=(box[:, 1].min() - pad, box[:, 1].max() + pad),
+           xlabel="x [m]", ylabel="y [m]", title=title or "map, top view")
+    ax.set_aspect("equal", adjustable="box")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8, markerscale=4)
     fig.tight_layout()
     atomic_write_with(path_png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     return path_png

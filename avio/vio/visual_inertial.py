@@ -42,13 +42,14 @@ from avio.backend.problem import SolveConfig
 from avio.backend.torch_ba import TorchWindow, window_gauss_newton
 from avio.backend.window import ImuConfig, MarginalPrior, Window
 from avio.data.types import ImuNoise, ImuSamples
-from avio.errors import AvioError, ConfigError, ImageError
+from avio.errors import AvioError, ConfigError, DataError, ImageError
 from avio.frontend.edges import Frontend
 from avio.geometry.projection import reproject
 from avio.imu.propagation import propagate
 from avio.learning.bias_net import BiasNet
 from avio.vio.alignment import AlignmentResult, align_visual_inertial
 from avio.vio.imu_buffer import ImuBuffer, padded_intervals
+from avio.vio.init_smoothing import smooth_before_anchor
 from avio.vio.patch_graph import Edges
 from avio.vio.pose_history import PoseHistory
 from avio.vio.static_init import StaticInit, is_still, static_initialize
@@ -91,6 +92,10 @@ class VioConfig:
     init_max_gravity_error: float = 0.1  # relative |g| error of the unconstrained solve
     init_max_residual: float = 0.1  # m/s, RMS of the alignment's velocity equations
     init_max_scale_std: float = 0.2  # relative std of the aligned scale (VIBA refines it)
+    # After a dynamic initialisation, the frames that already left the window are smoothed
+    # once with the IMU, anchored at the oldest keyframe's solved state (vio.init_smoothing);
+    # False keeps the bootstrap's aligned poses for them.
+    init_smoothing: bool = True
     # static initialisation
     static_window_s: float = 1.0
     # standing still
@@ -748,11 +753,43 @@ class VisualInertialOdometry(VisualOdometry):
         """Switch to VIBA: one full solve of the window (first-keyframe priors as gauge)."""
         self.vio_ready = True
         self.prior = None
-        self.init = {"kind": kind, "frame": int(frame_id),
+        self.init = {"kind": kind, "frame": int(frame_id), "t_ns": int(t_ns),
                      "t_s": (t_ns - self._first_t_ns) * 1e-9, **extra}
         log.info("initialised (%s) at frame %d", kind, frame_id)
         if len(self.graph) >= 2:
             self._vio_round(self.vcfg.init_ba_iters)
+            if kind == "dynamic" and self.vcfg.init_smoothing:
+                self._smooth_before_window()
+
+    def _smooth_before_window(self) -> None:
+        """The frames before the window (back to the first one whose IMU is still buffered)
+        smoothed with the IMU against the oldest keyframe's solved state; they become absolute
+        poses (see vio.init_smoothing)."""
+        g = self.graph
+        window = g.pose_map()
+        anchor = g.frame_ids[0]
+        ids = sorted(f for f in self.history.t_ns if f not in window and f < anchor)
+        chain = []  # the contiguous run of frames with IMU up to the anchor
+        for f in reversed(ids):
+            if f not in self.imu:
+                break
+            chain.insert(0, f)
+        if not chain or anchor not in self.states:
+            return
+        nxt = [*chain[1:], anchor]
+        try:
+            imu = [self.imu.between(a, b) for a, b in zip(chain, nxt, strict=True)]
+        except DataError:  # a gap in the buffered IMU: keep the aligned poses
+            return
+        poses = [tuple(x.numpy() for x in self.history.resolve(f, window)) for f in chain]
+        st = self.states[anchor]
+        out = smooth_before_anchor(np.array([self.history.t_ns[f] for f in chain]), poses, imu,
+                                   (g.R[0].numpy(), g.t[0].numpy()), st.v, (st.ba, st.bg),
+                                   self.params)
+        for f, (R, p) in zip(chain, out, strict=True):
+            self.history.relative.pop(f, None)
+            self.history.set_absolute(f, self.history.t_ns[f], torch.as_tensor(R),
+                                      torch.as_tensor(p))
 
     def _reinitialise(self, frame_id: int, reason: str) -> None:
         """Restart the window from its newest (IMU-propagated) state: older keyframes leave

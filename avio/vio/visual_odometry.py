@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -171,6 +172,11 @@ class VisualOdometry:
         self.learning = learning
         # this round's matches with gradients into the front end (learning), else None
         self._grad: LearningMatch | None = None
+        # Listeners (they read, never change the tracker): the last round's matches (viewers),
+        # and functions called with the tracker while its oldest keyframe, index 0 of the
+        # graph, leaves the window (the map, vio.keyframe_map).
+        self.last_prediction: EdgeSet | None = None
+        self.retire_listeners: list[Callable[[VisualOdometry], None]] = []
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray) -> None:
@@ -329,6 +335,7 @@ class VisualOdometry:
         else:
             pred = self.frontend.predict(patches, edges.patch, edges.dst_id, edges.init_uv)
         self.times.add("frontend", t0)
+        self.last_prediction = pred
         robust = (self._robust_weight(pred.target_uv.double() - edges.init_uv)[:, None]
                   if cfg.robust else 1.0)
         weight = pred.confidence.double() ** self.confidence_power * robust
@@ -392,6 +399,8 @@ class VisualOdometry:
 
     def _retire_oldest(self) -> None:
         g = self.graph
+        for listener in self.retire_listeners:
+            listener(self)
         fid = g.frame_ids[0]
         self.history.set_absolute(fid, g.t_ns[0], g.R[0], g.t[0])
         g.remove_frame(fid)

@@ -3,6 +3,7 @@
 ``make_asl`` writes a synthetic EuRoC-layout sequence in a temporary folder: textured PNGs,
 a ``sensor.yaml`` with chosen distortion, a 200 Hz IMU log, ground truth and, optionally, a
 ``depth0`` stream; ``copy_euroc_excerpt`` copies the first frames of a real sequence.
+``assert_same_sequences`` checks that two sequences (a folder and a bag of it) read the same.
 """
 
 from __future__ import annotations
@@ -133,3 +134,18 @@ def copy_euroc_excerpt(src: Path, dst: Path, n_frames: int, margin_s: float = 0.
         if (s0 / sub / "sensor.yaml").is_file():
             shutil.copy(s0 / sub / "sensor.yaml", d0 / sub / "sensor.yaml")
     return dst
+
+
+def assert_same_sequences(a, b) -> None:  # noqa: ANN001 - two avio.data.Sequence
+    """The two sequences give the same frames: times, images, IMU, camera (bags vs folders)."""
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a.frame_times_ns, b.frame_times_ns)
+    np.testing.assert_array_equal(a.T_bc, b.T_bc)
+    assert a.camera == b.camera and a.imu_noise == b.imu_noise
+    for fa, fb in zip(a, b, strict=True):
+        assert fa.index == fb.index and fa.t_ns == fb.t_ns
+        np.testing.assert_array_equal(fa.image, fb.image)
+        np.testing.assert_array_equal(fa.imu.t_ns, fb.imu.t_ns)
+        np.testing.assert_array_equal(fa.imu.gyro, fb.imu.gyro)
+        np.testing.assert_array_equal(fa.imu.acc, fb.imu.acc)
+    assert a.summary()["frames"] == b.summary()["frames"]

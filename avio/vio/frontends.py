@@ -1,0 +1,48 @@
+"""The front end a run names: ``make_frontend`` (learned, KLT, or the synthetic oracle).
+
+Its own module so that the offline runner (``avio.vio.run``) and the streaming API
+(``avio.vio.stream``) both build front ends without importing each other.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from avio.data.sequence import Sequence
+from avio.errors import ConfigError
+from avio.frontend.edges import Frontend
+
+FRONTENDS = ("learned", "klt")
+
+
+def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
+                  seq: Sequence | None = None,
+                  input_size: tuple[int, int] | None = None, encoder_runtime: str = "onnx",
+                  edge_reuse_px: float | None = None, mode: str = "vio") -> Frontend:
+    """The front end called ``name``: ``learned`` (shipped or given weights, at most
+    ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime``, an
+    edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the
+    default of ``mode``), ``klt``, or ``oracle`` (exact matches from the ground truth of
+    ``seq``, synthetic data only).
+
+    The reuse is on by default for VIO only (``default_edge_reuse_px``). Each front end is
+    imported when chosen: only the chosen one's dependencies load (ONNX Runtime, OpenCV)."""
+    if name == "learned":
+        from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
+
+        reuse = default_edge_reuse_px(mode) if edge_reuse_px is None else edge_reuse_px
+        return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
+                               encoder_runtime=encoder_runtime, edge_reuse_px=reuse)
+    if (weights is not None or iterations != 1 or input_size is not None
+            or edge_reuse_px is not None):
+        raise ConfigError("--weights, --iterations, --input-size and --edge-reuse-px apply to "
+                          "the learned front end only")
+    if name == "klt":
+        from avio.frontend.klt import KltFrontend
+
+        return KltFrontend()
+    if name == "oracle" and seq is not None:
+        from avio.frontend.oracle import OracleFrontend
+
+        return OracleFrontend(seq)
+    raise ConfigError(f"unknown front end {name!r}; choose from {FRONTENDS}")

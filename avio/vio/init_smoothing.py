@@ -1,0 +1,103 @@
+"""Poses of the frames that left the window before a dynamic initialisation, refined with the IMU.
+
+At the visual-inertial alignment only the window's keyframes are then refined by VIBA; the
+frames before them keep the visual bootstrap's poses mapped into the metric world, with the
+bootstrap's start-up errors (depths still converging over its first metres). This smooths
+them once, at the initialisation: one pose and velocity per frame, one shared bias, an
+ImuFactor between consecutive frames, the aligned poses as relative-pose factors between
+consecutive frames, and the oldest window keyframe's solved state (pose, velocity, bias) as
+the anchor; Levenberg-Marquardt in GTSAM.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from avio.data.types import ImuNoise, ImuSamples
+from avio.errors import ConfigError
+from avio.factors.imu import imu_factor, pim_from_samples
+
+
+@dataclass(frozen=True)
+class SmoothingConfig:
+    """Sigmas of the smoothing (the IMU's own come from its noise densities)."""
+
+    rel_rot_sigma_rad: float = 0.01  # relative rotation of consecutive aligned visual poses
+    rel_trans_sigma_m: float = 0.02  # relative translation of consecutive aligned visual poses
+    anchor_sigma: float = 1e-4  # the anchor keyframe's pose and velocity: held
+    bias_acc_sigma: float = 0.05  # the shared bias about the anchor's solved bias
+    bias_gyro_sigma: float = 0.005
+    iterations: int = 20
+
+    def __post_init__(self) -> None:
+        sig = (self.rel_rot_sigma_rad, self.rel_trans_sigma_m, self.anchor_sigma,
+               self.bias_acc_sigma, self.bias_gyro_sigma)
+        if min(sig) <= 0 or self.iterations < 1:
+            raise ConfigError(f"init smoothing: sigmas must be > 0 and iterations >= 1, got "
+                              f"{self}")
+
+
+Pose = tuple[np.ndarray, np.ndarray]  # (R_wb (3, 3), p_wb (3,))
+
+
+def _pose3(R: np.ndarray, p: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3(np.asarray(R, dtype=np.float64)),
+                       np.asarray(p, dtype=np.float64))
+
+
+def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSamples],
+                         anchor: Pose, anchor_v: np.ndarray,
+                         bias: tuple[np.ndarray, np.ndarray], noise: ImuNoise,
+                         config: SmoothingConfig | None = None) -> list[Pose]:
+    """Refined poses of the frames at ``t_ns`` (N, increasing, all before the anchor), given
+    their current ``poses``, ``imu[k]`` from frame k to frame k+1 (frame N is the anchor,
+    so N intervals), the anchor's pose and velocity and the bias (acc, gyro) it was solved
+    with. Returns N poses in the order given."""
+    cfg = config or SmoothingConfig()
+    n = len(poses)
+    if n == 0:
+        return []
+    if len(t_ns) != n or len(imu) != n:
+        raise ValueError(f"{n} poses need {n} times and {n} IMU intervals, got "
+                         f"{len(t_ns)} and {len(imu)}")
+    X, V, B = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.V, gtsam.symbol_shorthand.B
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    ba, bg = (np.asarray(b, dtype=np.float64) for b in bias)
+    all_poses = [*poses, anchor]
+    times = np.append(np.asarray(t_ns, dtype=np.int64), -1)
+    rel = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[cfg.rel_rot_sigma_rad] * 3,
+                                                 [cfg.rel_trans_sigma_m] * 3])
+    for k, (R, p) in enumerate(all_poses):
+        values.insert(X(k), _pose3(R, p))
+        if k < n:
+            dt = (int(times[k + 1]) - int(times[k])) * 1e-9 if k + 1 < n else None
+            nxt = all_poses[k + 1][1]
+            v0 = anchor_v if dt is None else (np.asarray(nxt) - np.asarray(p)) / dt
+            values.insert(V(k), np.asarray(v0, dtype=np.float64))
+    values.insert(V(n), np.asarray(anchor_v, dtype=np.float64))
+    values.insert(B(0), gtsam.imuBias.ConstantBias(ba, bg))
+    for k in range(n):
+        pim = pim_from_samples(imu[k], ba, bg, noise)
+        graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(0), pim))
+        between = _pose3(*all_poses[k]).between(_pose3(*all_poses[k + 1]))
+        graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), between, rel))
+    held = gtsam.noiseModel.Isotropic.Sigma(6, cfg.anchor_sigma)
+    graph.add(gtsam.PriorFactorPose3(X(n), _pose3(*anchor), held))
+    graph.add(gtsam.PriorFactorVector(V(n), np.asarray(anchor_v, dtype=np.float64),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, cfg.anchor_sigma)))
+    bias_noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[cfg.bias_acc_sigma] * 3,
+                                                        [cfg.bias_gyro_sigma] * 3])
+    graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(ba, bg),
+                                            bias_noise))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.iterations)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    out = []
+    for k in range(n):
+        pose = result.atPose3(X(k))
+        out.append((np.array(pose.rotation().matrix()),  # copies: gtsam's are read-only
+                    np.array(pose.translation(), dtype=np.float64)))
+    return out
