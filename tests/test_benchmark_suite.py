@@ -293,7 +293,8 @@ def test_stage_benchmarks_still_run_without_suite(tmp_path: Path):
 
 def test_every_method_of_the_issue_is_there():
     assert set(METHODS) == {"ours", "ours-random-walk", "ours-torch", "classic", "vo-learned",
-                            "vo-klt"}
+                            "vo-klt", "openvins"}
+    assert [n for n, m in METHODS.items() if m.peer is not None] == ["openvins"]
     assert METHODS["classic"].frontend == "klt" and METHODS["classic"].imu_bias == "random-walk"
     assert METHODS["ours-torch"].backend == "torch"
     assert {m.align for m in METHODS.values() if m.mode == "vo"} == {"sim3"}

@@ -5,7 +5,10 @@ process, written as benchmark.json, benchmark.md (Table-1 layout) and ate_vs_fps
     avio-bench [--only NAME ...] [--frontend learned|klt ...] [--threads N] [--json PATH]
     avio-bench --suite quick|full --out DIR [--trials N] [--data DIR ...] [--methods NAME ...]
                [--sequences NAME ...] [--max-frames N] [--workers N] [--device cpu|cuda]
-               [--ray [--ray-address ADDR]]
+               [--ray [--ray-address ADDR]] [--peer-openvins PATH]
+
+The ``openvins`` row runs OpenVINS's driver binary (shared/peers/rebuild_openvins.sh builds it)
+given by --peer-openvins or $AVIO_PEER_OPENVINS; without one the row is skipped with a note.
 
 A suite run that is stopped continues where it stopped: the runs already finished in
 DIR/benchmark.json (same method, sequence, seed and config) are skipped.
@@ -27,7 +30,7 @@ from avio.io_utils import atomic_write_text
 
 # suite-only options (dest names): an error without --suite
 _SUITE_ONLY = ("out", "trials", "data", "methods", "sequences", "max_frames", "workers",
-               "device", "ray", "ray_address")
+               "device", "ray", "ray_address", "peer_openvins")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="suite: run the trials as Ray tasks (pip install avio[ray])")
     s.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="suite, --ray: an existing cluster's address (default: ray.init() here)")
+    s.add_argument("--peer-openvins", default=None, metavar="PATH",
+                   help="suite: the OpenVINS asl_driver binary of the openvins row (default "
+                        "$AVIO_PEER_OPENVINS; none: the row is skipped)")
     return ap
 
 
@@ -86,7 +92,8 @@ def run_suite_command(ap: argparse.ArgumentParser, args: argparse.Namespace) -> 
         methods=tuple(args.methods or METHODS),
         sequences=None if args.sequences is None else tuple(args.sequences),
         max_frames=args.max_frames, threads=args.threads or 2, device=args.device,
-        workers=args.workers, ray=args.ray, ray_address=args.ray_address)
+        workers=args.workers, ray=args.ray, ray_address=args.ray_address,
+        peer_openvins=args.peer_openvins)
     doc = benchmark_suite(opts)
     failed = sum(r.get("status") == "failed" for r in doc["runs"])
     print(f"wrote {args.out}/benchmark.json, benchmark.md, ate_vs_fps.png "

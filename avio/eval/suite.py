@@ -5,6 +5,9 @@ own process (:class:`LocalScheduler`, or Ray tasks with :class:`RayScheduler`) s
 and peak memory are per run and a crash fails one row only, skips trials an earlier
 ``benchmark.json`` already holds (resume), and writes ``benchmark.json``, ``benchmark.md``
 (Table-1 layout: a row per method, a column per sequence, the average) and ``ate_vs_fps.png``.
+A peer row (``openvins``, :mod:`avio.eval.peers`) runs an outside system's binary instead of
+avio; every row is also scored on the frames that every method of its sequence and seed
+poses (:class:`CommonFrames`), so that a system that starts posing later gains nothing.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import platform
 import resource
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -34,11 +38,12 @@ from avio.data import open_sequence
 from avio.data.default_sequence import cache_dir, ensure_default_sequence
 from avio.data.sequence import Sequence
 from avio.data.synthetic import Knobs, generate_sequence
-from avio.errors import ConfigError, EvaluationError
+from avio.errors import AvioError, ConfigError, EvaluationError
 from avio.eval.metrics import ate, rpe
 from avio.eval.odometry import evaluate_run, save_trajectory
+from avio.eval.peers import find_openvins, peer_identity, run_openvins
 from avio.eval.scheduling import LocalScheduler, RayScheduler, Scheduler
-from avio.eval.trajectory import Trajectory
+from avio.eval.trajectory import Trajectory, read_tum, write_tum
 from avio.io_utils import atomic_write_text, atomic_write_with
 from avio.threads import set_threads
 from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
@@ -66,6 +71,7 @@ class Method:
     backend: Literal["gtsam", "torch"] = "gtsam"  # vio only
     imu_bias: Literal["learned", "random-walk"] = "learned"  # vio only
     description: str = ""
+    peer: Literal["openvins"] | None = None  # an outside system's binary, not avio
 
     @property
     def align(self) -> str:
@@ -83,6 +89,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            description="KLT + GTSAM VIBA + random-walk bias"),
     Method("vo-learned", "vo", "learned", description="visual only, learned front end"),
     Method("vo-klt", "vo", "klt", description="visual only, KLT"),
+    Method("openvins", "vio", "klt", imu_bias="random-walk", peer="openvins",
+           description="OpenVINS monocular MSCKF (GPL-3.0), its binary run beside avio "
+                       "(shared/peers); it poses only from its initialisation on"),
 )}
 
 
@@ -242,6 +251,7 @@ class Trial:
     threads: int = 2
     device: str = "cpu"
     trajectory_dir: str | None = None  # where the TUM trajectory goes (not part of the key)
+    peer: str | None = None  # a peer method's binary (not part of the key: its identity is)
 
     def tracking_config(self) -> VioConfig | VoConfig:
         """The tracker's config: the defaults with this trial's seed and method."""
@@ -254,9 +264,12 @@ class Trial:
 
     def config(self) -> dict:
         """Everything that decides the run's result (besides method, sequence and seed)."""
-        return {"method": dataclasses.asdict(METHODS[self.method]),
-                "path": portable_path(self.path), "max_frames": self.max_frames,
-                "device": self.device, "threads": self.threads,
+        method = dataclasses.asdict(METHODS[self.method])
+        common = {"path": portable_path(self.path), "max_frames": self.max_frames}
+        if method.pop("peer") is not None:  # (popped when None: avio's digests as before)
+            return {"method": {**method, "peer": METHODS[self.method].peer}, **common,
+                    "peer": None if self.peer is None else peer_identity(self.peer)}
+        return {"method": method, **common, "device": self.device, "threads": self.threads,
                 "tracking": config_to_dict(self.tracking_config())}
 
     def key(self) -> dict:
@@ -267,6 +280,15 @@ class Trial:
 
     def label(self) -> str:
         return f"{self.method} x {self.sequence} seed {self.seed}"
+
+    def trajectory_name(self) -> str:
+        """The TUM file's name in ``trajectory_dir``."""
+        return trajectory_name(self.method, self.sequence, self.seed)
+
+
+def trajectory_name(method: str, sequence: str, seed: int) -> str:
+    """The TUM file of a run in the suite's ``trajectories/`` folder."""
+    return f"{method}_{sequence.replace('/', '_')}_seed{seed}.txt"
 
 
 def check_device(device: str) -> None:
@@ -284,6 +306,8 @@ def run_trial(trial: Trial) -> dict:
     check_device(trial.device)
     set_threads(trial.threads)
     m = METHODS[trial.method]
+    if m.peer is not None:
+        return run_peer_trial(trial)
     frontend = make_frontend(m.frontend, mode=m.mode)
     config = trial.tracking_config()
     with open_sequence(trial.path) as seq:
@@ -293,12 +317,13 @@ def run_trial(trial: Trial) -> dict:
             res = run_visual_odometry(seq, frontend, config, trial.max_frames, progress=False)
         row = {**trial.key(), "status": "ok", **_accuracy(res, seq, m.mode)}
     if trial.trajectory_dir is not None:
-        name = f"{trial.method}_{trial.sequence.replace('/', '_')}_seed{trial.seed}.txt"
-        row["trajectory"] = portable_path(save_trajectory(res, Path(trial.trajectory_dir) / name))
+        path = Path(trial.trajectory_dir) / trial.trajectory_name()
+        row["trajectory"] = portable_path(save_trajectory(res, path))
     timing = res["timing"]
     reinit = res.get("reinitialisations")
     row.update(
-        frames=res["frames"], wall_s=res["wall_s"], fps=res["frames"] / res["wall_s"],
+        frames=res["frames"], posed_frames=len(res["t_ns"]), wall_s=res["wall_s"],
+        fps=res["frames"] / res["wall_s"],
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         reinitialisations=None if reinit is None else len(reinit),
         init=(res.get("init") or {}).get("kind") if m.mode == "vio" else None,
@@ -308,11 +333,41 @@ def run_trial(trial: Trial) -> dict:
     return row
 
 
+def run_peer_trial(trial: Trial) -> dict:
+    """Run a peer's binary on the trial's sequence (its config written from the sequence's
+    calibration into the trial's own folder) and score its poses as avio's; peak memory and
+    frames/s are the binary's own."""
+    if trial.peer is None:
+        raise ConfigError(f"{trial.method}: no peer binary given")
+    stem = Path(trial.trajectory_name()).stem
+    base = (Path(trial.trajectory_dir).parent if trial.trajectory_dir is not None
+            else Path(tempfile.mkdtemp(prefix="avio-peer-")))
+    work = base / "peers" / stem
+    with open_sequence(trial.path) as seq:
+        run = run_openvins(Path(trial.peer), Path(trial.path), seq.calibration, seq.T_bc,
+                           seq.imu_noise, work, trial.max_frames)
+        traj = run.trajectory
+        res = {"t_ns": traj.t_ns, "p_wb": traj.p_wb, "R_wb": traj.R_wb}
+        row = {**trial.key(), "status": "ok", **_accuracy(res, seq, "vio")}
+    # every pose it writes is from its initialisation on
+    row["ate_se3_from_init_m"] = row["ate_se3_m"]
+    if trial.trajectory_dir is not None:
+        path = Path(trial.trajectory_dir) / trial.trajectory_name()
+        row["trajectory"] = portable_path(write_tum(path, traj.t_ns, traj.p_wb, traj.R_wb))
+    row.update(frames=run.frames, posed_frames=len(traj), wall_s=run.wall_s, fps=run.fps,
+               peak_rss_mb=run.peak_rss_mb, reinitialisations=None, init="openvins",
+               init_after_s=run.init_after_s, stage_ms={}, edges_per_round=None,
+               peer_log=portable_path(run.log), peer_config=portable_path(run.config),
+               pid=os.getpid())
+    return row
+
+
 def _accuracy(res: dict, seq: Sequence, mode: str) -> dict:
-    """ATE SE(3) / Sim(3), scale and RPE over 1 m (None where there is no ground truth or the
-    path is too short); an alignment that fails is reported, not raised."""
-    out = {"ate_se3_m": None, "ate_sim3_m": None, "scale": None, "rpe_1m_m": None,
-           "path_m": None}
+    """ATE SE(3) / Sim(3) (and SE(3) from the initialisation on), scale and RPE over 1 m (None
+    where there is no ground truth or the path is too short); an alignment that fails is
+    reported, not raised."""
+    out = {"ate_se3_m": None, "ate_sim3_m": None, "ate_se3_from_init_m": None, "scale": None,
+           "rpe_1m_m": None, "path_m": None}
     try:
         ev = evaluate_run(res, seq)
     except EvaluationError as exc:  # e.g. Sim(3) of a still estimate: try each alignment
@@ -320,7 +375,8 @@ def _accuracy(res: dict, seq: Sequence, mode: str) -> dict:
     if ev is None:
         return out
     out.update(ate_se3_m=ev["ate_se3"]["rmse"], ate_sim3_m=ev["ate_sim3"]["rmse"],
-               scale=ev["ate_sim3"]["scale"], path_m=ev["groundtruth_path_m"])
+               scale=ev["ate_sim3"]["scale"], path_m=ev["groundtruth_path_m"],
+               ate_se3_from_init_m=ev.get("ate_se3_from_init", {}).get("rmse"))
     if "rpe_1m_sim3" in ev:  # the path is long enough for 1-m pairs
         out["rpe_1m_m"] = _finite(ev["rpe_1m_sim3"]["rmse"])
         if mode == "vio":  # metric: no scale fitted
@@ -363,11 +419,14 @@ def log(text: str) -> None:
 
 def plan_trials(methods: Iterable[str], sequences: Iterable[SuiteSequence], trials: int,
                 max_frames: int | None = None, threads: int = 2, device: str = "cpu",
-                trajectory_dir: str | None = None) -> list[Trial]:
-    """Every (method, sequence, seed) trial; seeds ``VoConfig.seed`` onwards."""
+                trajectory_dir: str | None = None,
+                peers: dict[str, str] | None = None) -> list[Trial]:
+    """Every (method, sequence, seed) trial; seeds ``VoConfig.seed`` onwards; ``peers`` maps a
+    peer method to its binary."""
     seeds = range(VoConfig.seed, VoConfig.seed + trials)
-    return [Trial(m, s.name, s.path, seed, max_frames, threads, device, trajectory_dir)
-            for s in sequences for m in methods for seed in seeds]
+    peers = peers or {}
+    return [Trial(m, s.name, s.path, seed, max_frames, threads, device, trajectory_dir,
+                  peers.get(m)) for s in sequences for m in methods for seed in seeds]
 
 
 def check_methods(names: Iterable[str]) -> list[str]:
@@ -419,6 +478,7 @@ class SuiteOptions:
     workers: int = 1  # local trials at a time
     ray: bool = False
     ray_address: str | None = None
+    peer_openvins: str | None = None  # the OpenVINS driver (else $AVIO_PEER_OPENVINS)
 
     def __post_init__(self) -> None:
         if self.suite not in SUITES:
@@ -439,21 +499,37 @@ def benchmark_suite(opts: SuiteOptions, scheduler: Scheduler | None = None) -> d
     if scheduler is None:  # first: a missing ray fails before anything renders
         scheduler = RayScheduler(opts.ray_address) if opts.ray else LocalScheduler(opts.workers)
     seqs, notes = suite_sequences(opts.suite, opts.data, opts.sequences)
+    methods, peers, peer_notes = available_methods(opts.methods, opts.peer_openvins)
+    notes = notes + peer_notes
     for note in notes:
         log(f"note: {note}")
     out = Path(opts.out)
-    trials = plan_trials(opts.methods, seqs, opts.trials, opts.max_frames, opts.threads,
-                         opts.device, str(out / "trajectories"))
-    info = {"schema": SCHEMA, "suite": opts.suite, "methods": list(opts.methods),
+    trials = plan_trials(methods, seqs, opts.trials, opts.max_frames, opts.threads,
+                         opts.device, str(out / "trajectories"), peers)
+    info = {"schema": SCHEMA, "suite": opts.suite, "methods": methods,
             "sequences": [{"name": s.name, "path": portable_path(s.path), "source": s.source}
                           for s in seqs],
             "trials": opts.trials, "seeds": sorted({t.seed for t in trials}),
             "max_frames": opts.max_frames, "threads": opts.threads, "device": opts.device,
             "scheduler": "ray" if opts.ray else f"local ({opts.workers} at a time)",
-            "notes": notes, "machine": machine_info()}
-    log(f"suite {opts.suite}: {len(opts.methods)} methods x {len(seqs)} sequences x "
+            "notes": notes, "machine": machine_info(),
+            "peers": {n: peer_identity(b) for n, b in peers.items()}}
+    log(f"suite {opts.suite}: {len(methods)} methods x {len(seqs)} sequences x "
         f"{opts.trials} trials = {len(trials)} runs")
     return run_suite(trials, out, scheduler, info)
+
+
+def available_methods(methods: Iterable[str], openvins: str | None = None
+                      ) -> tuple[list[str], dict[str, str], list[str]]:
+    """The methods that can run (a peer only when its binary is found: ``openvins``, else
+    ``$AVIO_PEER_OPENVINS``), each peer's binary, and a note per peer left out."""
+    methods = list(methods)
+    if "openvins" not in methods:
+        return methods, {}, []
+    binary, note = find_openvins(openvins)
+    if binary is None:
+        return [m for m in methods if m != "openvins"], {}, [note]
+    return methods, {"openvins": str(binary)}, []
 
 
 def run_suite(trials: list[Trial], out: Path, scheduler: Scheduler, info: dict) -> dict:
@@ -470,6 +546,7 @@ def run_suite(trials: list[Trial], out: Path, scheduler: Scheduler, info: dict) 
         log(f"resume: {skipped} of {len(trials)} runs already finished in {json_path}, skipped")
     rows = {_key_of(r): r for r in kept}
     doc = {**info, "planned": len(trials), "skipped_finished": skipped}
+    common = CommonFrames({t.sequence: t.path for t in trials}, out / "trajectories")
     start = time.perf_counter()
     for n, (i, (row, error)) in enumerate(scheduler.run(run_trial, todo), 1):
         t = todo[i]
@@ -477,17 +554,26 @@ def run_suite(trials: list[Trial], out: Path, scheduler: Scheduler, info: dict) 
             row = {**t.key(), "status": "failed", "error": error}
         rows[_key_of(row)] = row
         log(f"[{n}/{len(todo)}] {t.label()}: {_brief(row)} ({time.perf_counter() - start:.0f} s)")
+        common.update(_planned_runs(rows, planned), {(t.sequence, t.seed)})
+        doc["common_frames"] = common.summaries()
         write_report(out, _save(json_path, doc, list(rows.values()), planned))  # a table so far
+    common.update(_planned_runs(rows, planned))  # every group (resumed runs included)
+    doc["common_frames"] = common.summaries()
     doc = _save(json_path, doc, list(rows.values()), planned, finished=True)
     write_report(out, doc)
     return doc
+
+
+def _planned_runs(rows: dict[tuple, dict], planned: list[tuple]) -> list[dict]:
+    keys = set(planned)
+    return [r for k, r in rows.items() if k in keys]
 
 
 def _brief(row: dict) -> str:
     if row["status"] != "ok":
         return f"FAILED: {row['error']}"
     ate = row.get("ate_se3_m") if METHODS[row["method"]].mode == "vio" else row.get("ate_sim3_m")
-    return f"ATE {_num(ate)} m, {row['fps']:.1f} frames/s, {row['peak_rss_mb']:.0f} MB"
+    return f"ATE {_num(ate)} m, {row['fps']:.1f} frames/s, {_num(row['peak_rss_mb'], 0)} MB"
 
 
 def _save(path: Path, doc: dict, runs: list[dict], planned: list[tuple],
@@ -505,7 +591,9 @@ def _save(path: Path, doc: dict, runs: list[dict], planned: list[tuple],
 # --------------------------------------------------------------------------- aggregation
 
 METRICS = ("ate_se3_m", "ate_sim3_m", "rpe_1m_m", "fps", "peak_rss_mb", "reinitialisations",
-           "wall_s")
+           "wall_s", "ate_se3_from_init_m", "ate_common_se3_m", "ate_common_sim3_m",
+           "common_frames", "posed_frames")
+COMMON_TOL_S = 0.01  # poses of two methods this close in time are the same frame (as ATE's)
 
 
 def spread(values: Iterable[float | None]) -> dict | None:
@@ -535,6 +623,101 @@ def aggregate(runs: list[dict]) -> list[dict]:
     return out
 
 
+# --------------------------------------------------------------------------- common frames
+
+
+def _nearest(t_ns: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index of the time in sorted ``t_ns`` nearest to each of ``query``."""
+    j = np.clip(np.searchsorted(t_ns, query), 1, max(len(t_ns) - 1, 1))
+    if len(t_ns) == 1:
+        return np.zeros(len(query), dtype=int)
+    left = np.abs(query - t_ns[j - 1]) <= np.abs(t_ns[j] - query)
+    return np.where(left, j - 1, j)
+
+
+def common_times(times: list[np.ndarray], tol_s: float = COMMON_TOL_S) -> np.ndarray:
+    """The times (of the shortest trajectory) that every trajectory poses within ``tol_s``,
+    each matched to a different pose of every trajectory."""
+    tol = int(round(tol_s * 1e9))
+    ref = min(times, key=len)
+    keep = np.ones(len(ref), dtype=bool)
+    for t in times:
+        keep &= np.abs(t[_nearest(t, ref)] - ref) <= tol
+    common = ref[keep]
+    for t in times:  # two times matched to one pose (tol over half the frame spacing): drop
+        idx = _nearest(t, common)
+        common = common[np.r_[True, np.diff(idx) > 0]] if len(common) else common
+    return common
+
+
+class CommonFrames:
+    """The ATE of every run on the frames that all methods of its (sequence, seed) pose,
+    recomputed from the saved trajectories as the group's runs arrive."""
+
+    FIELDS = ("common_frames", "ate_common_se3_m", "ate_common_sim3_m")
+
+    def __init__(self, paths: dict[str, str], trajectory_dir: Path,
+                 tol_s: float = COMMON_TOL_S) -> None:
+        self.paths, self.dir, self.tol_s = paths, trajectory_dir, tol_s
+        self._gt: dict[str, Trajectory | None] = {}
+        self.groups: dict[tuple[str, int], dict] = {}
+
+    def groundtruth(self, sequence: str) -> Trajectory | None:
+        """The sequence's ground truth (read once; None when it has none)."""
+        if sequence not in self._gt:
+            try:
+                with open_sequence(self.paths[sequence]) as seq:
+                    gt = seq.groundtruth
+            except (AvioError, KeyError) as exc:
+                log(f"common frames of {sequence}: no ground truth ({exc})")
+                gt = None
+            self._gt[sequence] = None if gt is None else Trajectory.from_groundtruth(gt)
+        return self._gt[sequence]
+
+    def update(self, runs: list[dict], only: set[tuple[str, int]] | None = None) -> None:
+        """Recompute the groups of ``runs`` (those in ``only``, if given), writing the fields
+        into the runs."""
+        groups: dict[tuple[str, int], list[dict]] = {}
+        for r in runs:
+            if r.get("status") == "ok" and (only is None or (r["sequence"], r["seed"]) in only):
+                groups.setdefault((r["sequence"], r["seed"]), []).append(r)
+        for key, rs in groups.items():
+            for r in rs:
+                r.update(dict.fromkeys(self.FIELDS))
+            summary = self._group(rs)
+            if summary is None:
+                self.groups.pop(key, None)
+            else:
+                self.groups[key] = {"sequence": key[0], "seed": key[1], **summary}
+
+    def _group(self, runs: list[dict]) -> dict | None:
+        trajs = []
+        for r in runs:
+            f = self.dir / trajectory_name(r["method"], r["sequence"], r["seed"])
+            if f.is_file():
+                trajs.append((r, read_tum(f)))
+        if len(trajs) < 2 or (gt := self.groundtruth(runs[0]["sequence"])) is None:
+            return None
+        common = common_times([tr.t_ns for _, tr in trajs], self.tol_s)
+        for r, tr in trajs:
+            r["common_frames"] = len(common)
+            if len(common) < 3:  # no alignment
+                continue
+            i = _nearest(tr.t_ns, common)
+            for align in ("se3", "sim3"):
+                try:
+                    r[f"ate_common_{align}_m"] = ate(tr.t_ns[i], tr.p_wb[i], tr.R_wb[i], gt,
+                                                     align=align, max_diff_s=self.tol_s)["rmse"]
+                except EvaluationError:  # too few common frames, or a still estimate
+                    pass
+        return {"methods": [r["method"] for r, _ in trajs], "frames": len(common),
+                "tolerance_s": self.tol_s}
+
+    def summaries(self) -> list[dict]:
+        """One entry per group: its methods and how many frames they all pose."""
+        return [self.groups[k] for k in sorted(self.groups)]
+
+
 # --------------------------------------------------------------------------- the report
 
 
@@ -555,13 +738,15 @@ def _cell(agg: dict | None, metric: str, digits: int) -> str:
     return text + (f" [{agg['failed']} failed]" if agg["failed"] else "")
 
 
-def _table(doc: dict, metric_of: Callable[[Method], str], digits: int) -> list[str]:
-    """One row per method, one column per sequence, and the average of the row's medians."""
+def _table(doc: dict, metric_of: Callable[[Method], str], digits: int,
+           methods: list[str] | None = None) -> list[str]:
+    """One row per method (of ``methods``, default all), one column per sequence, and the
+    average of the row's medians."""
     seqs = [s["name"] for s in doc["sequences"]]
     aggs = {(a["method"], a["sequence"]): a for a in doc["aggregates"]}
     lines = ["| method | mode | " + " | ".join(seqs) + " | average |",
              "|---|---|" + "---|" * (len(seqs) + 1)]
-    for name in doc["methods"]:
+    for name in doc["methods"] if methods is None else methods:
         m = METHODS[name]
         metric = metric_of(m)
         cells, medians = [], []
@@ -591,6 +776,13 @@ def markdown(doc: dict) -> str:
              "VIO rows: SE(3) alignment (metric, no scale fitted). † VO rows: Sim(3) alignment "
              "(scale fitted; visual only is scale-free).", ""]
     lines += _table(doc, lambda m: "ate_se3_m" if m.align == "se3" else "ate_sim3_m", 3)
+    lines += _common_section(doc)
+    vio = [n for n in doc["methods"] if METHODS[n].mode == "vio"]
+    if any(a.get("ate_se3_from_init_m") for a in doc["aggregates"] if a["method"] in vio):
+        lines += ["", "## ATE RMSE [m] of the VIO rows from the initialisation on", "",
+                  "SE(3), aligned on the poses from each run's (first) initialisation on; "
+                  "a peer poses only from there, so its value is its ATE above.", ""]
+        lines += _table(doc, lambda m: "ate_se3_from_init_m", 3, vio)
     lines += ["", "## Frames/s (whole run, initialisation included)", ""]
     lines += _table(doc, lambda m: "fps", 1)
     lines += ["", "## Methods", ""]
@@ -608,6 +800,28 @@ def markdown(doc: dict) -> str:
     if doc["notes"]:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in doc["notes"]]
     return "\n".join(lines) + "\n"
+
+
+def _common_section(doc: dict) -> list[str]:
+    """The ATE table on the frames every method of a (sequence, seed) poses, with how many."""
+    groups = doc.get("common_frames") or []
+    if not groups:
+        return []
+    lines = ["", "## ATE RMSE [m] on the frames every method poses", "",
+             f"Per sequence and seed, the frames whose pose every method of the table gives "
+             f"(timestamps within {groups[0]['tolerance_s'] * 1e3:.0f} ms), each method aligned "
+             "and scored on those alone: a method that poses fewer frames (a later "
+             "initialisation) gains nothing. VIO rows SE(3), † VO rows Sim(3).", ""]
+    lines += _table(doc, lambda m: "ate_common_se3_m" if m.align == "se3"
+                    else "ate_common_sim3_m", 3)
+    cells = []
+    for s in doc["sequences"]:
+        n = [g["frames"] for g in groups if g["sequence"] == s["name"]]
+        cells.append("–" if not n else str(min(n)) if min(n) == max(n)
+                     else f"{min(n)}–{max(n)}")
+    lines.append("| *frames every method poses* | | " + " | ".join(cells) + " | |")
+    lines += ["", "Frames each run poses:", ""] + _table(doc, lambda m: "posed_frames", 0)
+    return lines
 
 
 def plot_ate_vs_fps(path_png: Path, doc: dict) -> Path:
