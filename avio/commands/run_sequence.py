@@ -313,8 +313,12 @@ def report_lines(summary: dict, out: Path) -> list[str]:
     """What a user reads after a run: the sequence, the initialisation, the accuracy, the
     speed and where the files went (the full record is summary.json)."""
     seq = summary["sequence"]
-    lines = [f"sequence  {Path(seq['path']).name}: {summary['tracking']['frames']} frames "
-             f"tracked of {seq['frames']} ({seq['duration_s']:.1f} s), "
+    n, total = summary["tracking"]["frames"], seq["frames"]
+    skipped = summary.get("skipped_frames")
+    lines = [f"sequence  {Path(seq['path']).name}: "
+             + (f"{n} frames" if n == total else f"{n} of {total} frames")
+             + f" ({seq['duration_s']:.1f} s"
+             + (f"; {skipped} barely moved, not tracked" if skipped else "") + "), "
              f"{summary['mode'].upper()}, {summary['frontend']} front end"
              + (f", {summary['backend']} window" if summary["mode"] == "vio" else "")]
     if summary["mode"] == "vio":

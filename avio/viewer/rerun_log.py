@@ -9,7 +9,8 @@ final estimate of every frame), ``world/keyframes`` (the window's camera frusta)
 has grown by 10 %, and at the end), ``world/groundtruth`` (static, aligned onto the estimate
 at the end) and ``timings/<stage>`` (milliseconds the tracker spent per stage on the frame).
 Timelines: ``camera`` (the frame's timestamp) and ``frame`` (its index). Frames the tracker
-left out (barely moved) are not logged. Costs about a JPEG encoding and an image read per frame.
+left out (barely moved) are not logged. Costs about a JPEG encoding per frame (the image is
+the one the tracker read).
 """
 
 from __future__ import annotations
@@ -120,7 +121,9 @@ class RerunViewer:
         self.frames += 1
 
     def _log_image(self, i: int, tracker: VisualOdometry, fid: int) -> None:
-        ok, jpg = cv2.imencode(".jpg", np.asarray(self.image_of(i)),
+        last = tracker.last_image  # the frame the tracker just read, else read it again
+        image = last[1] if last is not None and last[0] == fid else self.image_of(i)
+        ok, jpg = cv2.imencode(".jpg", np.asarray(image),
                                [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if ok:
             self.rec.log("world/camera/image",

@@ -176,6 +176,7 @@ class VisualOdometry:
         # and functions called with the tracker while its oldest keyframe, index 0 of the
         # graph, leaves the window (the map, vio.keyframe_map).
         self.last_prediction: EdgeSet | None = None
+        self.last_image: tuple[int, np.ndarray] | None = None  # (frame id, undistorted grey)
         self.retire_listeners: list[Callable[[VisualOdometry], None]] = []
 
     # ----------------------------------------------------------------------------- tracking
@@ -221,6 +222,7 @@ class VisualOdometry:
 
     def _add_image(self, frame_id: int, image: np.ndarray) -> None:
         """The frame's features for the front end, and its intensities for the learner."""
+        self.last_image = (frame_id, image)
         self.frontend.add_frame(frame_id, image)
         if self.learning is not None:
             self.learning.add_image(frame_id, image)
