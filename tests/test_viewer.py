@@ -108,12 +108,14 @@ def test_missing_rerun_sdk_is_a_config_error(monkeypatch: pytest.MonkeyPatch,
         open_rerun(seq.camera, seq.T_bc, seq.image, save="unused.rrd")
 
 
-def test_nothing_of_rerun_is_imported_unless_asked_for() -> None:
+def test_nothing_of_rerun_is_imported_unless_asked_for(tmp_path: Path) -> None:
     code = ("import sys, avio.commands.run_sequence as r, avio.viewer, avio.vio.keyframe_map; "
             "r.parse_args(['--no-plot']); print(json.dumps(sorted(m for m in sys.modules "
             "if m.split('.')[0] == 'rerun')))")
-    p = subprocess.run([sys.executable, "-c", "import json; " + code], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)
+    # not from the checkout: ``-c`` puts the working folder first on sys.path, and a checkout's
+    # avio/ has no compiled extension when the package is installed (as in CI)
+    p = subprocess.run([sys.executable, "-c", "import json; " + code], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout) == []
 
