@@ -10,8 +10,9 @@ import pytest
 import torch
 from threadpoolctl import threadpool_info
 
+import avio.threads as threads_mod
 from avio.errors import ConfigError
-from avio.threads import set_threads
+from avio.threads import ThreadGovernor, set_threads
 
 
 def test_set_threads_sets_torch_and_holds_blas_to_one() -> None:
@@ -25,6 +26,38 @@ def test_set_threads_sets_torch_and_holds_blas_to_one() -> None:
         torch.set_num_threads(before)
     with pytest.raises(ConfigError, match="threads must be >= 1"):
         set_threads(0)
+
+
+def test_governor_follows_the_cores_other_processes_leave(monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """Simulated clock and CPU counters: another process takes one of two cores, then leaves."""
+    clock = {"t": 0.0, "busy": 0.0, "own": 0.0}
+    monkeypatch.setattr(threads_mod.time, "monotonic", lambda: clock["t"])
+    monkeypatch.setattr(threads_mod, "_cpu_jiffies", lambda: (clock["busy"], clock["own"]))
+    monkeypatch.setattr(threads_mod.os, "cpu_count", lambda: 2)
+    tick = threads_mod.os.sysconf("SC_CLK_TCK")
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        gov = ThreadGovernor(max_threads=2, every=3)
+
+        def second(own_cores: float, other_cores: float) -> None:  # one second of use
+            clock["t"] += 1.0
+            clock["own"] += own_cores * tick
+            clock["busy"] += (own_cores + other_cores) * tick
+
+        for other, want in ((0.0, 2), (1.0, 1), (1.0, 1), (0.1, 2)):
+            second(1.8 if want == 2 else 1.0, other)
+            for _ in range(3):
+                gov()
+            assert torch.get_num_threads() == want, (other, gov.changes)
+        assert gov.changes == [(6, 1), (12, 2)]  # only when the count changed
+        solo = ThreadGovernor(max_threads=1, every=1)
+        second(1.0, 0.0)
+        solo()
+        assert torch.get_num_threads() == 1  # never above max_threads
+    finally:
+        torch.set_num_threads(before)
 
 
 _FAULTS = """

@@ -72,7 +72,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--json", metavar="PATH",
                     help="also write summary.json here; '-': print it on stdout (the human "
                          "lines then go to stderr)")
-    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--threads", type=int, default=2,
+                    help="torch CPU threads at most: fewer while other processes keep cores "
+                         "busy (checked every 20 frames)")
+    ap.add_argument("--fixed-threads", action="store_true",
+                    help="keep --threads torch threads whatever else runs")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--viewer", action="store_true",
@@ -206,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     from avio.eval.trajectory import Trajectory
     from avio.io_utils import atomic_write_text
     from avio.learning.bias_net import BiasNet
-    from avio.threads import set_threads
+    from avio.threads import ThreadGovernor, set_threads
     from avio.vio.keyframe_map import MapCollector
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_odometry import VoConfig
@@ -235,7 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     with open_sequence(path, calib=args.calib, start=args.start, **sequence_kwargs(args)) as seq:
         collector = MapCollector()
         viewer = _viewer(args, seq, collector)
-        on_frame = _listeners(collector.on_frame, viewer.on_frame if viewer else None)
+        governor = None if args.fixed_threads else ThreadGovernor(args.threads)
+        on_frame = _listeners(collector.on_frame, viewer.on_frame if viewer else None,
+                              governor)
         if vio:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
                                          progress=not args.no_progress, bias_net=bias_net,
@@ -258,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
             "ate_rmse_se3_m": None, "ate_rmse_sim3_m": None, "scale_error": None,
             "fps": fps, "wall_s": result["wall_s"], "prepare_s": result["prepare_s"],
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "threads": {"max": args.threads,
+                        "changes": [] if governor is None else governor.changes},
             "sequence": seq.summary(), "config": config_to_dict(config),
             "network_input_size": getattr(frontend, "input_size", None),
             "encoder_runtime": getattr(frontend, "encoder_runtime", None),
