@@ -67,16 +67,17 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     ba, bg = (np.asarray(b, dtype=np.float64) for b in bias)
     all_poses = [*poses, anchor]
-    times = np.append(np.asarray(t_ns, dtype=np.int64), -1)
     rel = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[cfg.rel_rot_sigma_rad] * 3,
                                                  [cfg.rel_trans_sigma_m] * 3])
     for k, (R, p) in enumerate(all_poses):
         values.insert(X(k), _pose3(R, p))
-        if k < n:
-            dt = (int(times[k + 1]) - int(times[k])) * 1e-9 if k + 1 < n else None
-            nxt = all_poses[k + 1][1]
-            v0 = anchor_v if dt is None else (np.asarray(nxt) - np.asarray(p)) / dt
-            values.insert(V(k), np.asarray(v0, dtype=np.float64))
+    for k in range(n):  # initial velocities: finite differences, the anchor's for the last
+        if k + 1 < n:
+            dt = (int(t_ns[k + 1]) - int(t_ns[k])) * 1e-9
+            v0 = (np.asarray(poses[k + 1][1]) - np.asarray(poses[k][1])) / dt
+        else:
+            v0 = anchor_v
+        values.insert(V(k), np.asarray(v0, dtype=np.float64))
     values.insert(V(n), np.asarray(anchor_v, dtype=np.float64))
     values.insert(B(0), gtsam.imuBias.ConstantBias(ba, bg))
     for k in range(n):

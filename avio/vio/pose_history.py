@@ -22,8 +22,9 @@ class PoseHistory:
         self.relative: dict[int, tuple[int, torch.Tensor, torch.Tensor]] = {}
 
     def set_absolute(self, frame_id: int, t_ns: int, R: torch.Tensor, t: torch.Tensor) -> None:
-        """Final pose T_wb of a frame."""
+        """Final pose T_wb of a frame (replacing a relative record of it)."""
         self.t_ns[frame_id] = int(t_ns)
+        self.relative.pop(frame_id, None)
         self.absolute[frame_id] = (R.detach().clone(), t.detach().clone())
 
     def set_relative(self, frame_id: int, t_ns: int, ref_id: int, R_ref: torch.Tensor,

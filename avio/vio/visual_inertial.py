@@ -787,7 +787,6 @@ class VisualInertialOdometry(VisualOdometry):
                                    (g.R[0].numpy(), g.t[0].numpy()), st.v, (st.ba, st.bg),
                                    self.params)
         for f, (R, p) in zip(chain, out, strict=True):
-            self.history.relative.pop(f, None)
             self.history.set_absolute(f, self.history.t_ns[f], torch.as_tensor(R),
                                       torch.as_tensor(p))
 
