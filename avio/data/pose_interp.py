@@ -12,7 +12,9 @@ from avio.errors import GroundTruthError
 
 def nearest_rows(gt_t_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     """Index of the ground-truth sample nearest each time ``t_ns`` (the later of two equally
-    near); ``gt_t_ns`` sorted, with at least two samples."""
+    near); ``gt_t_ns`` sorted and not empty."""
+    if len(gt_t_ns) == 1:
+        return np.zeros(len(t_ns), dtype=np.intp)
     idx = np.searchsorted(gt_t_ns, t_ns).clip(1, len(gt_t_ns) - 1)
     return np.where(np.abs(gt_t_ns[idx - 1] - t_ns) < np.abs(gt_t_ns[idx] - t_ns), idx - 1, idx)
 

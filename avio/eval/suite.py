@@ -36,6 +36,7 @@ from matplotlib.figure import Figure
 from avio.config_io import config_to_dict, portable_path, repo_root
 from avio.data import open_sequence
 from avio.data.default_sequence import cache_dir, ensure_default_sequence
+from avio.data.pose_interp import nearest_rows
 from avio.data.sequence import Sequence
 from avio.data.synthetic import Knobs, generate_sequence
 from avio.errors import AvioError, ConfigError, EvaluationError
@@ -626,15 +627,6 @@ def aggregate(runs: list[dict]) -> list[dict]:
 # --------------------------------------------------------------------------- common frames
 
 
-def _nearest(t_ns: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Index of the time in sorted ``t_ns`` nearest to each of ``query``."""
-    j = np.clip(np.searchsorted(t_ns, query), 1, max(len(t_ns) - 1, 1))
-    if len(t_ns) == 1:
-        return np.zeros(len(query), dtype=int)
-    left = np.abs(query - t_ns[j - 1]) <= np.abs(t_ns[j] - query)
-    return np.where(left, j - 1, j)
-
-
 def common_times(times: list[np.ndarray], tol_s: float = COMMON_TOL_S) -> np.ndarray:
     """The times (of the shortest trajectory) that every trajectory poses within ``tol_s``,
     each matched to a different pose of every trajectory."""
@@ -642,10 +634,10 @@ def common_times(times: list[np.ndarray], tol_s: float = COMMON_TOL_S) -> np.nda
     ref = min(times, key=len)
     keep = np.ones(len(ref), dtype=bool)
     for t in times:
-        keep &= np.abs(t[_nearest(t, ref)] - ref) <= tol
+        keep &= np.abs(t[nearest_rows(t, ref)] - ref) <= tol
     common = ref[keep]
     for t in times:  # two times matched to one pose (tol over half the frame spacing): drop
-        idx = _nearest(t, common)
+        idx = nearest_rows(t, common)
         common = common[np.r_[True, np.diff(idx) > 0]] if len(common) else common
     return common
 
@@ -703,7 +695,7 @@ class CommonFrames:
             r["common_frames"] = len(common)
             if len(common) < 3:  # no alignment
                 continue
-            i = _nearest(tr.t_ns, common)
+            i = nearest_rows(tr.t_ns, common)
             for align in ("se3", "sim3"):
                 try:
                     r[f"ate_common_{align}_m"] = ate(tr.t_ns[i], tr.p_wb[i], tr.R_wb[i], gt,
