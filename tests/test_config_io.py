@@ -118,11 +118,11 @@ def test_defaults_fill_what_the_file_leaves_out(tmp_path: Path) -> None:
 def test_a_learning_section_overrides_its_preset_key_by_key(tmp_path: Path) -> None:
     """adapt.py's ``learning:`` section is merged onto the schedule of the preset it names."""
     path = tmp_path / "a.yaml"
-    path.write_text("learning:\n  confidence_anchor: 10.0\n")
+    path.write_text("learning:\n  photometric_radius: 2\n")
     got = load_config(path, AdaptConfig).schedule
-    assert got == dataclasses.replace(learning_preset("cpu"), confidence_anchor=10.0)
+    assert got == dataclasses.replace(learning_preset("cpu"), photometric_radius=2)
     paper = load_config(path, AdaptConfig, {"preset": "paper"}).schedule
-    assert paper == dataclasses.replace(learning_preset("paper"), confidence_anchor=10.0)
+    assert paper == dataclasses.replace(learning_preset("paper"), photometric_radius=2)
     assert load_config(None, AdaptConfig).schedule == learning_preset("cpu")
     path.write_text("preset: gpu\nlearning:\n  visual_lr: 1.0e-3\n")
     with pytest.raises(ConfigError, match="unknown learning preset 'gpu'"):

@@ -184,3 +184,48 @@ def test_ceilings_table_runs_skips_finished_runs_and_refuses_unknown_rows(
     assert again["runs"] == doc["runs"]
     with pytest.raises(ConfigError, match="unknown"):
         ceilings([room], tmp_path, AdaptConfig(), 1, methods=("V_XX",))
+
+
+def test_normalised_lucas_kanade_finds_the_shift_through_an_exposure_change() -> None:
+    """``normalise`` runs LK on contrast-normalised images: a frame 40 % darker does not bias
+    it (the raw LK's error here is larger)."""
+    a, b = _shifted_pair()
+    darker = (b.astype(np.float32) * 0.6 + 10).astype(np.uint8)
+    patches, ep, dst, init = _edges()
+    errs = {}
+    for normalise in (False, True):
+        fe = LucasKanadeTargets(_Offset((1.5, -1.0)), normalise=normalise)
+        fe.add_frame(0, a)
+        fe.add_frame(1, darker)
+        es = fe.predict(patches, ep, dst, init)
+        errs[normalise] = float((es.target_uv - init).norm(dim=-1).median())
+    assert fe.name == "stub+lkn"
+    assert errs[True] < 0.15 and errs[True] < errs[False]
+
+
+def test_the_refined_front_end_gives_targets_with_gradients_into_the_refiner_only() -> None:
+    from avio.frontend.refined import RefinedFrontend
+    from avio.learning.refiner import PhotometricRefiner
+
+    ref = PhotometricRefiner(init_bias=0.0, normalise=False)
+    fe = RefinedFrontend(_Offset((1.5, -1.0)), ref)
+    for i, image in enumerate(_shifted_pair()):
+        fe.add_frame(i, image)
+    patches, ep, dst, init = _edges()
+    frozen = fe.predict(patches, ep, dst, init)
+    es, target, conf, anchor = fe.predict_differentiable(patches, ep, dst, init)
+    assert anchor is None and not conf.requires_grad and target.requires_grad
+    assert torch.allclose(es.target_uv, frozen.target_uv) and torch.equal(
+        es.target_uv, target.detach().to(es.target_uv.dtype))
+    err = (target.detach() - init).norm(dim=-1)  # alpha 0.5, zero feature weights: half-way
+    assert float(err.median()) == pytest.approx(0.5 * np.hypot(1.5, 1.0), abs=0.1)
+    ((target - init) ** 2).sum().backward()
+    assert ref.bias.grad is not None and float(ref.bias.grad) < 0  # opening it helps
+    assert 0.3 < fe.alpha_mean[-1] <= 0.5
+    # the same edges again: every LK refinement comes from the cache, the targets unchanged
+    edges_before, reused_before = fe.edges, fe.reused
+    again = fe.predict(patches, ep, dst, init)
+    assert fe.reused - reused_before == fe.edges - edges_before == len(init)
+    assert torch.equal(again.target_uv, frozen.target_uv)
+    fe.remove_frame(0)  # the cache forgets the frame's edges with it
+    assert not fe._cache and list(fe.images) == [1]

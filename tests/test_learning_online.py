@@ -46,6 +46,7 @@ from avio.learning.photometric import (
     photometric_loss,
     sample_bilinear,
 )
+from avio.learning.refiner import PhotometricRefiner
 from avio.vio.run import imu_params_of
 from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
 
@@ -246,9 +247,10 @@ def test_confidence_anchor_is_zero_at_the_start_and_pulls_the_confidences_back(
         return learner.confidence_drift(conf, anchor_conf)
 
     assert float(drift().detach()) < 1e-12
+    gen = torch.Generator().manual_seed(0)  # a fixed perturbation: unseeded, some draws fail
     with torch.no_grad():
         for p in net.update.parameters():
-            p.add_(0.05 * torch.randn_like(p))
+            p.add_(0.05 * torch.randn(p.shape, generator=gen, dtype=p.dtype))
     moved = drift()
     assert float(moved.detach()) > 1e-6 and moved.requires_grad
     opt = torch.optim.Adam(net.update.parameters(), lr=1e-3)
@@ -506,13 +508,25 @@ def test_adapt_killed_mid_epoch_resumes_from_the_checkpoint(room: Path, tmp_path
     first = load_checkpoint(ckpt)
     assert first["epoch"] == 1  # the epoch in progress is lost, nothing else
     assert not [p for p in out.rglob("*.tmp")]  # no half-written file left
-    weights1 = load_frontend(out / "frontend_adapted.safetensors").update.state_dict()
+    # the default schedule adapts the refiner after the network (the network stays frozen);
+    # its file is the checkpoint's when the gate kept epoch 1, else there is none and the
+    # checkpoint's learner is rolled back to where learning began
+    ref_file = out / "refiner_adapted.safetensors"
+    kept = first["gate"]["kept"] is not None
+    assert ref_file.is_file() == kept
+    weights1 = (PhotometricRefiner.load(ref_file) if kept else PhotometricRefiner()).state_dict()
     for k, v in first["learner"]["visual"]["module"].items():
-        assert torch.equal(v, weights1[k])  # the weights file is the checkpoint's
+        assert torch.equal(v, weights1[k])
+    net1 = load_frontend(out / "frontend_adapted.safetensors").update.state_dict()
+    net0 = load_frontend(default_weights_path()).update.state_dict()
+    assert all(torch.equal(v, net0[k]) for k, v in net1.items())
+    header = (out / "adapt_log.csv").read_text().splitlines()[0]
+    assert "gate_keep" in header and "gate_criterion_px" in header  # the gate is on
     done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     final = load_checkpoint(ckpt)
-    assert final["epoch"] == 2 and final["rows"][:2] == first["rows"]
+    assert final["epoch"] == 2  # the rows compared as JSON: a criterion may be NaN
+    assert json.dumps(final["rows"][:2]) == json.dumps(first["rows"])
     log_text = (out / "adapt_log.csv").read_text().splitlines()
     assert len(log_text) == 4 and log_text[0].startswith("epoch,sequence")
     for name in ("bias_adapted.safetensors", "ate_over_epochs.png",

@@ -140,3 +140,21 @@ def test_eval_odometry_labels_keep_same_named_sequences_apart(tmp_path: Path) ->
         [str(tmp_path / "s376" / "room"), str(tmp_path / "s752" / "room"),
          str(tmp_path / "s752" / "hall")])
     assert list(labels.values()) == ["s376/room", "s752/room", "hall"]
+
+
+def test_run_sequence_learn_adapts_the_refiner_and_keeps_the_network(short_seq: Path,
+                                                                     tmp_path: Path) -> None:
+    """--learn visual,imu with the default schedule: the refiner after the network learns (its
+    weights written), the network itself is not touched (no adapted copy of it)."""
+    from avio.learning.refiner import PhotometricRefiner
+
+    out = tmp_path / "learn"
+    p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--out", str(out),
+              "--no-progress", "--threads", "1", "--learn", "visual,imu"])
+    assert p.returncode == 0, p.stderr
+    learned = json.loads((out / "summary.json").read_text())["learning"]
+    assert learned["modules"] == ["imu", "visual"] and learned["learned"]["visual_steps"] > 0
+    ref = PhotometricRefiner.load(out / "refiner_adapted.safetensors")
+    assert float(ref.bias.detach()) != -3.0  # it moved from where it began
+    assert not (out / "frontend_adapted.safetensors").exists()
+    assert (out / "bias_adapted.safetensors").is_file()

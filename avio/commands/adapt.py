@@ -1,8 +1,14 @@
 """Online continual learning: replay a sequence for some epochs, learning while tracking.
 
+The default schedule adapts the learned photometric refiner after the network (the network
+itself stays the pre-trained one) and the bias GRU; the safety gate keeps an epoch's weights
+only when the far-view error of its held-out frames improves, and rolls them back otherwise
+(--no-gate turns it off; its settings are the config file's gate: section).
+
 Writes in --out: adapt_log.csv (epoch, ATE SE(3) and Sim(3), mean losses, epipolar median of
-the matches, steps, rollbacks, wall time, per sequence), frontend_adapted.safetensors and
-bias_adapted.safetensors (load them with --weights / --bias-weights in every script),
+the matches, steps, rollbacks, the gate's criterion and decision, wall time, per sequence),
+frontend_adapted.safetensors, refiner_adapted.safetensors (only once the gate kept an epoch)
+and bias_adapted.safetensors (load them with --weights / --bias-weights in every script),
 trajectories/epochNNN.txt, ate_over_epochs.png, trajectory_before_after.png, tensorboard/ and
 checkpoint.pt (--resume continues from it). With --ablation: ablation.md / ablation.json, the
 paper's Table 3 (pre-trained and adapted predictors in every combination, --trials seeds).
@@ -52,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--eval-every", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="patch choice of the learning passes")
+    ap.add_argument("--no-gate", action="store_true",
+                    help="keep every epoch's weights (no safety gate, no held-out frames)")
     ap.add_argument("--weights", help="front-end weights to start from (default: shipped)")
     ap.add_argument("--bias-weights", help="bias GRU weights to start from (default: untrained)")
     ap.add_argument("--resume", action="store_true", help="continue from --out/checkpoint.pt")
@@ -73,6 +81,8 @@ def config_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, given: s
     over = {key: getattr(a, dest) for dest, key in _KEYS.items() if dest in keys}
     if "modules" in over:
         over["modules"] = list(over["modules"])
+    if a.no_gate:
+        over["gate.enabled"] = False
     return load_config(a.config, AdaptConfig, over)
 
 

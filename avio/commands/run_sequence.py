@@ -102,8 +102,9 @@ def build_config(args: argparse.Namespace):  # noqa: ANN201 - VioConfig (lazy im
 
 
 def _learning(args: argparse.Namespace, frontend: object, bias_net: object):  # noqa: ANN202
-    """The online learner of ``--learn`` and its start/stop frames; the bias network it
-    trains (a fresh, untrained one unless --bias-weights gave one)."""
+    """The online learner of ``--learn``, its start/stop frames, the bias network it trains (a
+    fresh, untrained one unless --bias-weights gave one) and the front end to track with (with
+    the learned refiner after the network when the schedule adapts the refiner)."""
     from avio.errors import ConfigError
     from avio.learning.bias_net import BiasNet
     from avio.learning.online import OnlineLearner, learning_preset
@@ -117,15 +118,24 @@ def _learning(args: argparse.Namespace, frontend: object, bias_net: object):  # 
         raise ConfigError("--learn visual needs the learned front end")
     if bias_net is None and "imu" in modules:
         bias_net = BiasNet()
-    learner = OnlineLearner(frontend.net.update if "visual" in modules else None,
-                            bias_net if "imu" in modules else None,
-                            config=learning_preset(args.learning_preset))
+    schedule = learning_preset(args.learning_preset)
+    visual = None
+    if "visual" in modules:
+        if schedule.visual_params == "refiner":  # the network stays the pre-trained one
+            from avio.frontend.refined import RefinedFrontend
+            from avio.learning.refiner import PhotometricRefiner
+
+            frontend = RefinedFrontend(frontend, PhotometricRefiner())
+            visual = frontend.refiner
+        else:
+            visual = frontend.net.update
+    learner = OnlineLearner(visual, bias_net if "imu" in modules else None, config=schedule)
     switches = {args.learn_from: modules}
     if args.learn_until is not None:
         if args.learn_until <= args.learn_from:
             raise ConfigError("--learn-until must come after --learn-from")
         switches[args.learn_until] = ()
-    return learner, switches, bias_net
+    return learner, switches, bias_net, frontend
 
 
 def _save_learned(learner: object, frontend: object, bias_net: object, out: Path,
@@ -135,7 +145,12 @@ def _save_learned(learner: object, frontend: object, bias_net: object, out: Path
 
     learner.stop()
     info = {"learned": learner.stats.summary(), "modules": sorted(learner.modules_ever)}
-    if learner.visual is not None:
+    refiner = getattr(frontend, "refiner", None)
+    if learner.visual is not None and refiner is not None:
+        path = out / "refiner_adapted.safetensors"
+        refiner.save(path)
+        info["refiner_weights"] = str(path)
+    elif learner.visual is not None:
         path = out / "frontend_adapted.safetensors"
         export_weights(frontend.net, path, {"phase_name": "online (run_sequence --learn)",
                                             "init_weights": Path(args.weights).name
@@ -223,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
     learner, switches = None, None
     if args.learn:
-        learner, switches, bias_net = _learning(args, frontend, bias_net)
+        learner, switches, bias_net, frontend = _learning(args, frontend, bias_net)
     if args.data is None:
         seed = DEFAULT_SEED if args.seed is None else args.seed
         path, gen = ensure_default_sequence(args.preset, args.seconds, seed)

@@ -1,359 +1,68 @@
-"""Online continual learning over epochs (paper Sec. 4.2): replay a sequence, learn while
-tracking, log, checkpoint, resume; and the Table 3 ablation of the adapted predictors.
-
-One epoch = one tracked pass over the adaptation sequence with learning on. Epoch 0 is the
-pre-trained system tracked without learning (the "before"). After every epoch: a row per
-sequence in ``adapt_log.csv``, the adapted weights, the trajectory, TensorBoard scalars and
-``checkpoint.pt`` (both predictors, their optimisers, the log), all written atomically, so
-``resume`` continues after a crash or kill -9 losing at most the epoch in progress.
-"""
+"""Measuring the adaptive mode (``avio.vio.adaptive``): its replay with ground-truth metrics and
+the paper's Fig. 4 / Fig. 5 plots (:func:`adapt`), and the Table 3 ablation of the adapted
+predictors (:func:`ablation`). The learning itself, the safety gate and the checkpoints are the
+adaptive mode's; this module only measures them."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import logging
-import os
-import signal
-import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from avio.config_io import config_to_dict
 from avio.data.sequence import Sequence, open_sequence
-from avio.errors import ConfigError, DataError
 from avio.eval.epipolar import pair_epipolar
-from avio.eval.odometry import evaluate_run, save_trajectory
+from avio.eval.odometry import evaluate_run
 from avio.eval.trajectory import Trajectory, read_tum
 from avio.frontend.edges import Frontend
-from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
+from avio.frontend.learned import LearnedFrontend
+from avio.frontend.refined import RefinedFrontend
 from avio.io_utils import atomic_write_text
-from avio.learning.bias_net import BiasNet
-from avio.learning.checkpoint import (
-    export_weights,
-    load_checkpoint,
-    load_frontend,
-    read_metadata,
-    save_checkpoint,
+from avio.vio import adaptive
+from avio.vio.adaptive import (  # noqa: F401  (re-exported: the adaptive mode's public names)
+    BIAS_FILE,
+    CHECKPOINT_FILE,
+    FRONTEND_FILE,
+    KILL_AT_ENV,
+    LOG_COLUMNS,
+    MODES,
+    REFINER_FILE,
+    AdaptConfig,
+    GateState,
+    Predictors,
+    apply_gate,
+    kill_point,
+    load_predictors,
+    log_row,
+    make_learner,
+    write_log,
 )
-from avio.learning.frontend_net import FrontendNet
-from avio.learning.online import MODULES, LearningConfig, OnlineLearner, learning_preset
-from avio.vio.run import (
-    FrameListener,
-    imu_params_of,
-    run_visual_inertial,
-    run_visual_odometry,
-)
-from avio.vio.visual_inertial import BiasSource, VioConfig
-from avio.vio.visual_odometry import VoConfig
 
 log = logging.getLogger(__name__)
 
-MODES = ("vio", "vo")
-LOG_COLUMNS = ("epoch", "sequence", "role", "ate_se3_m", "ate_sim3_m", "visual_loss",
-               "imu_loss", "epipolar_median_px", "visual_steps", "imu_steps", "skipped_steps",
-               "rollbacks", "bias_in_ba", "imu_lr", "fps", "wall_s")
-FRONTEND_FILE = "frontend_adapted.safetensors"
-BIAS_FILE = "bias_adapted.safetensors"
-CHECKPOINT_FILE = "checkpoint.pt"
-KILL_AT_ENV = "AVIO_KILL_AT"  # fault injection, see kill_point
-
-
-@dataclass(frozen=True)
-class AdaptConfig:
-    """What to adapt and how long; ``learning`` overrides the named ``preset``'s schedule."""
-
-    epochs: int = 4
-    modules: tuple[str, ...] = MODULES
-    mode: str = "vio"  # vio, or vo (visual only: the visual module alone)
-    preset: str = "cpu"  # learning schedule: cpu or paper (avio.learning.online.PRESETS)
-    learning: LearningConfig | None = None
-    max_frames: int | None = None
-    eval_every: int = 1  # epochs between evaluations of the --eval sequences
-    seed: int = 0
-    vio: VioConfig = field(default_factory=VioConfig)
-
-    def __post_init__(self) -> None:
-        if self.epochs < 0 or self.eval_every < 1:
-            raise ConfigError("epochs must be >= 0 and eval_every >= 1")
-        if self.mode not in MODES:
-            raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
-        unknown = set(self.modules) - set(MODULES)
-        if unknown or not self.modules:
-            raise ConfigError(f"modules must be a non-empty subset of {list(MODULES)}, got "
-                              f"{list(self.modules)}")
-        if self.mode == "vo" and "imu" in self.modules:
-            raise ConfigError("visual-only adaptation (mode vo) learns the visual module only")
-        learning_preset(self.preset)
-
-    @staticmethod
-    def config_section_base(name: str, data: Mapping[str, Any]) -> LearningConfig | None:
-        """What a config file's ``learning:`` section overrides key by key: the schedule of the
-        ``preset`` it names (cpu by default). Used by ``avio.config_io``."""
-        if name != "learning":
-            return None
-        try:
-            return learning_preset(str(data.get("preset", "cpu")))
-        except ConfigError:
-            return None  # the preset's own check reports it
-
-    @property
-    def schedule(self) -> LearningConfig:
-        return self.learning if self.learning is not None else learning_preset(self.preset)
-
-
-@dataclass
-class Predictors:
-    """The two learnable networks and where the front end's weights came from."""
-
-    net: FrontendNet
-    bias_net: BiasNet
-    frontend_source: Path
-    frontend_meta: dict
-
-
-def load_predictors(weights: str | Path | None, bias_weights: str | Path | None) -> Predictors:
-    """The front end (shipped weights by default) and the bias network (untrained: it returns
-    the previous bias, i.e. random walk, until it learns)."""
-    from avio.learning.checkpoint import default_weights_path
-
-    src = Path(weights) if weights else default_weights_path()
-    bias = BiasNet.load(bias_weights) if bias_weights else BiasNet()
-    return Predictors(load_frontend(src), bias, src, read_metadata(src))
-
-
-def _bias_in_ba(cfg: AdaptConfig, epoch: int) -> bool:
-    """Whether VIBA uses the learned bias in ``epoch`` (0: the pre-trained pass, the same
-    model as the first learning epochs; evaluations follow their epoch): always when the IMU module
-    does not learn; otherwise after the schedule's first ``trust_bias_after`` of the epochs
-    (before, the random-walk model keeps an untrained GRU out of the estimator)."""
-    if "imu" not in cfg.modules:
-        return cfg.vio.imu_bias == "learned"
-    return epoch > cfg.schedule.trust_bias_after * cfg.epochs
-
 
 def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bool,
-               learner: OnlineLearner | None, seed: int | None = None,
-               progress: bool = False,
-               wrap_frontend: Callable[[LearnedFrontend], Frontend] | None = None,
-               bias_source: BiasSource | None = None,
-               on_frame: FrameListener | None = None) -> tuple[dict, dict | None]:
-    """One pass over ``seq`` with the current networks (learning when ``learner`` has started
-    modules); returns the run and its metrics (None without ground truth). ``wrap_frontend``
-    and ``bias_source`` (with ``bias_in_ba``) replace the predictors' outputs: the ceilings.
-    ``on_frame`` listens to every tracked frame."""
-    frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode))
-    if wrap_frontend is not None:
-        frontend = wrap_frontend(frontend)
-    tracking = dataclasses.replace(cfg.vio.tracking, seed=cfg.seed if seed is None else seed)
-    if cfg.mode == "vo":
-        vo = dataclasses.replace(tracking, max_keyframe_gap=VoConfig.max_keyframe_gap)
-        result = run_visual_odometry(seq, frontend, vo, cfg.max_frames, progress=progress,
-                                     record_edges=True, learning=learner, on_frame=on_frame)
-    else:
-        vcfg = dataclasses.replace(cfg.vio, tracking=tracking,
-                                   imu_bias="learned" if bias_in_ba else "random-walk")
-        result = run_visual_inertial(seq, frontend, vcfg, cfg.max_frames, progress=progress,
-                                     record_edges=True,
-                                     bias_net=pred.bias_net if bias_in_ba else None,
-                                     learning=learner, bias_source=bias_source,
-                                     on_frame=on_frame)
-    return result, evaluate_run(result, seq)
-
-
-def kill_point(epoch: int) -> FrameListener | None:
-    """Fault injection for the kill-and-resume test: with ``AVIO_KILL_AT=E:F`` in the
-    environment, the process sends itself SIGKILL once frame F of learning epoch E is tracked,
-    as ``kill -9`` would (no cleanup, no flush), so the kill lands inside that epoch whatever
-    the machine's speed. None (no listener) otherwise."""
-    spec = os.environ.get(KILL_AT_ENV)
-    if not spec:
-        return None
-    try:
-        at_epoch, at_frame = (int(x) for x in spec.split(":"))
-    except ValueError:
-        raise ConfigError(f"{KILL_AT_ENV}={spec!r}: expected EPOCH:FRAME") from None
-    if epoch != at_epoch:
-        return None
-
-    def kill(i: int, _tracker: object) -> None:
-        if i >= at_frame:
-            os.kill(os.getpid(), signal.SIGKILL)
-
-    return kill
-
-
-def _row(epoch: int, name: str, role: str, result: dict, metrics: dict | None,
-         stats: dict | None, bias_in_ba: bool, imu_lr: float | None) -> dict:
-    """One ``adapt_log.csv`` row."""
-    m = metrics or {}
-    epi = (m.get("epipolar") or {}).get("median_px")
-    stats = stats or {}
-    return {"epoch": epoch, "sequence": name, "role": role,
-            "ate_se3_m": m.get("ate_se3", {}).get("rmse"),
-            "ate_sim3_m": m.get("ate_sim3", {}).get("rmse"),
-            "visual_loss": stats.get("visual_loss"), "imu_loss": stats.get("imu_loss"),
-            "epipolar_median_px": epi, "visual_steps": stats.get("visual_steps", 0),
-            "imu_steps": stats.get("imu_steps", 0), "skipped_steps": stats.get("skipped_steps", 0),
-            "rollbacks": stats.get("rollbacks", 0), "bias_in_ba": bias_in_ba, "imu_lr": imu_lr,
-            "fps": result["frames"] / result["wall_s"], "wall_s": result["wall_s"]}
-
-
-def write_log(path: Path, rows: list[dict]) -> None:
-    """``adapt_log.csv`` (atomic): one row per epoch and sequence."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=LOG_COLUMNS, extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in LOG_COLUMNS})
-    atomic_write_text(path, buf.getvalue())
-
-
-class _Board:
-    """TensorBoard scalars (``out/tensorboard``); a resumed run purges steps after its
-    checkpoint so curves do not double back."""
-
-    def __init__(self, folder: Path, purge_step: int | None) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.writer = SummaryWriter(str(folder), purge_step=purge_step)
-
-    def epoch(self, row: dict) -> None:
-        tag = f"{row['role']}/{row['sequence']}"
-        for key in ("ate_se3_m", "ate_sim3_m", "visual_loss", "imu_loss", "epipolar_median_px",
-                    "rollbacks", "imu_lr"):
-            v = row.get(key)
-            if v is not None and np.isfinite(float(v)):
-                self.writer.add_scalar(f"{tag}/{key}", float(v), row["epoch"])
-        self.writer.flush()
-
-    def losses(self, epoch: int, stats: object, frames: int) -> None:
-        for name in ("visual_losses", "imu_losses"):
-            for k, v in enumerate(getattr(stats, name)):
-                self.writer.add_scalar(f"loss/{name[:-7]}", v, epoch * frames + k)
-
-    def close(self) -> None:
-        self.writer.close()
-
-
-def _config_fingerprint(cfg: AdaptConfig, data: Path) -> dict:
-    """What a resumed run must share with the checkpoint (everything but the epoch count)."""
-    d = config_to_dict(dataclasses.replace(cfg, epochs=0))
-    return {"config": d, "data": data.name}
-
-
-def _save_weights(out: Path, pred: Predictors, cfg: AdaptConfig, epoch: int, data: Path,
-                  rows: list[dict]) -> None:
-    """The adapted front end (safetensors, lineage in its metadata) and bias network."""
-    phases = list(pred.frontend_meta.get("phases") or [{"name": pred.frontend_meta.get(
-        "phase_name", "pre-training")}])
-    last = next((r for r in reversed(rows) if r["role"] == "adapt"), None)
-    phase = {"name": "online-adaptation", "sequence": data.name, "epochs": epoch,
-             "modules": list(cfg.modules), "mode": cfg.mode,
-             "schedule": config_to_dict(cfg.schedule),
-             "final": {k: last[k] for k in ("ate_se3_m", "ate_sim3_m")} if last else None}
-    info = {**{k: v for k, v in pred.frontend_meta.items() if k not in ("format", "config")},
-            "phase_name": "online-adaptation", "phases": [*phases, phase],
-            "init_weights": pred.frontend_source.name}
-    export_weights(pred.net, out / FRONTEND_FILE, info)
-    pred.bias_net.save(out / BIAS_FILE)
+               learner: object | None, seed: int | None = None, progress: bool = False,
+               **kwargs: Any) -> tuple[dict, dict | None]:
+    """:func:`avio.vio.adaptive.track_once` measured against ``seq``'s ground truth
+    (:func:`avio.eval.odometry.evaluate_run`; None without it)."""
+    return adaptive.track_once(seq, pred, cfg, bias_in_ba, learner, seed, progress,
+                               measure=evaluate_run, **kwargs)
 
 
 def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str | Path,
           weights: str | Path | None = None, bias_weights: str | Path | None = None,
           resume: bool = False, progress: bool = True, calib: str | Path | None = None,
           topics: Mapping[str, str | None] | None = None) -> list[dict]:
-    """Adapt on ``data`` for ``cfg.epochs`` epochs, evaluating ``evals`` (never learned on);
-    returns the log rows. See the module docstring for what is written to ``out``. ``calib``
-    and ``topics`` (``open_sequence``'s ``image_topic``, ``imu_topic``, ``gt_topic``) are for
-    ROS bags."""
-    data, out = Path(data), Path(out)
-    open_kw = {"calib": calib, **(topics or {})}
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / CHECKPOINT_FILE
-    fingerprint = _config_fingerprint(cfg, data)
-    state = None
-    if resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
-        if state.get("fingerprint") != fingerprint:
-            raise ConfigError(f"{ckpt_path}: was written by another configuration or sequence; "
-                              f"resume with the same options, or use another --out")
-    pred = load_predictors(weights, bias_weights)
-    with open_sequence(data, **open_kw) as seq:
-        noise = imu_params_of(seq)
-    learner = OnlineLearner(pred.net.update if "visual" in cfg.modules else None,
-                            pred.bias_net if "imu" in cfg.modules else None, noise, cfg.schedule,
-                            seed=cfg.seed)
-    rows: list[dict] = []
-    done = -1
-    if state is not None:
-        learner.load_state_dict(state["learner"])
-        rows, done = state["rows"], int(state["epoch"])
-        log.info("resuming after epoch %d from %s", done, ckpt_path)
-    board = _Board(out / "tensorboard", purge_step=None if state is None else done + 1)
-    try:
-        for epoch in range(done + 1, cfg.epochs + 1):
-            rows += _epoch(epoch, data, evals, cfg, pred, learner, out, board, progress, open_kw)
-            try:  # each file atomic: a failed write (disk full) leaves the previous one
-                _save_weights(out, pred, cfg, epoch, data, rows)
-                write_log(out / "adapt_log.csv", rows)
-                save_checkpoint(ckpt_path, {"epoch": epoch, "rows": rows,
-                                            "fingerprint": fingerprint,
-                                            "learner": learner.state_dict()})
-            except OSError as exc:
-                why = exc.strerror or str(exc)
-                raise DataError(out, f"cannot write epoch {epoch}'s results ({why}); the "
-                                     f"previous epoch's files are intact") from None
-    finally:
-        board.close()
-    plot_adaptation(out, rows, data, open_kw)
-    return rows
-
-
-def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pred: Predictors,
-           learner: OnlineLearner, out: Path, board: _Board, progress: bool,
-           open_kw: Mapping[str, Any]) -> list[dict]:
-    """Epoch 0: the pre-trained system, no learning; later: one learning pass; then the
-    evaluation sequences when due. Returns the epoch's log rows."""
-    rows = []
-    bias_in_ba = _bias_in_ba(cfg, epoch)
-    imu_lr = None
-    t0 = time.perf_counter()
-    with open_sequence(data, **open_kw) as seq:
-        if epoch == 0:
-            result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress)
-            stats = None
-        else:
-            if "imu" in cfg.modules:
-                imu_lr = cfg.schedule.imu_lr_trusted if bias_in_ba else cfg.schedule.imu_lr
-                learner.set_imu_lr(imu_lr)
-            learner.start(cfg.modules)
-            result, metrics = track_once(seq, pred, cfg, bias_in_ba, learner, progress=progress,
-                                         on_frame=kill_point(epoch))
-            learner.stop()
-            done = learner.reset_stats()
-            board.losses(epoch, done, result["frames"])
-            stats = done.summary()
-        save_trajectory(result, out / "trajectories" / f"epoch{epoch:03d}.txt")
-    rows.append(_row(epoch, data.name, "adapt", result, metrics, stats,
-                     bias_in_ba, imu_lr))
-    if evals and (epoch % cfg.eval_every == 0 or epoch == cfg.epochs):
-        for ev in evals:
-            with open_sequence(ev, **open_kw) as seq:
-                result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress)
-            rows.append(_row(epoch, Path(ev).name, "eval", result, metrics, None, bias_in_ba,
-                             None))
-    for r in rows:
-        board.epoch(r)
-        log.info("epoch %d %s (%s): ATE SE(3) %s m, Sim(3) %s m, %.0f s", epoch, r["sequence"],
-                 r["role"], _fmt(r["ate_se3_m"]), _fmt(r["ate_sim3_m"]),
-                 time.perf_counter() - t0)
+    """The adaptive mode's replay (:func:`avio.vio.adaptive.replay`) with every pass measured
+    against ground truth, then its plots; returns the log rows."""
+    rows = adaptive.replay(data, evals, cfg, out, weights, bias_weights, resume, progress,
+                           calib, topics, measure=evaluate_run)
+    plot_adaptation(Path(out), rows, Path(data), {"calib": calib, **(topics or {})})
     return rows
 
 
@@ -426,7 +135,8 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     open_kw = {"calib": calib, **(topics or {})}
     pt = load_predictors(weights, None)
     ad = load_predictors(out / FRONTEND_FILE,
-                         out / BIAS_FILE if (out / BIAS_FILE).is_file() else None)
+                         out / BIAS_FILE if (out / BIAS_FILE).is_file() else None,
+                         out / REFINER_FILE if (out / REFINER_FILE).is_file() else None)
     path = out / "ablation.json"
     runs: list[dict] = []
     if path.is_file():
@@ -439,12 +149,13 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 if (name, method, trial) in have:
                     continue
                 pred = Predictors((ad if v_ad else pt).net,
-                                  (ad if bias == "ad" else pt).bias_net, pt.frontend_source, {})
+                                  (ad if bias == "ad" else pt).bias_net, pt.frontend_source, {},
+                                  ad.refiner if v_ad else None)
                 run_cfg = dataclasses.replace(cfg, mode=mode, modules=("visual",))
                 with open_sequence(s, **open_kw) as seq:
                     result, metrics = track_once(seq, pred, run_cfg, bias != "rw", None,
                                                  seed=trial, progress=progress)
-                row = _row(0, name, mode, result, metrics, None, bias != "rw", None)
+                row = log_row(0, name, mode, result, metrics, None, bias != "rw", None)
                 runs.append({"sequence": name, "method": method, "trial": trial, "mode": mode,
                              **{k: row[k] for k in ("ate_se3_m", "ate_sim3_m",
                                                     "epipolar_median_px", "fps")}})
@@ -458,10 +169,15 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                 log.info("ablation %s: two-frame epipolar check of both visual predictors",
                          Path(s).name)
                 pairs[Path(s).name] = {
-                    v: pair_epipolar(seq, LearnedFrontend(net=pr.net, edge_reuse_px=0.0),
-                                     max_frames=cfg.max_frames)
+                    v: pair_epipolar(seq, _pair_frontend(pr), max_frames=cfg.max_frames)
                     for v, pr in (("V_PT", pt), ("V_AD", ad))}
     return _write_ablation(out, runs, pairs)
+
+
+def _pair_frontend(pred: Predictors) -> Frontend:
+    """The front end of the two-frame check: the network, and its refiner when it has one."""
+    fe = LearnedFrontend(net=pred.net, edge_reuse_px=0.0)
+    return fe if pred.refiner is None else RefinedFrontend(fe, pred.refiner)
 
 
 def _pair_cell(gap: dict) -> str:

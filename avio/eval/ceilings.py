@@ -33,11 +33,14 @@ from avio.io_utils import atomic_write_text
 
 log = logging.getLogger(__name__)
 
-# (name, targets: net | lk | true, bias: rw (random walk) | gt (ground truth), mode)
+# (name, targets: net | lk | lkn (LK on contrast-normalised images) | true,
+#  bias: rw (random walk) | gt (ground truth), mode)
 CEILINGS = (("V_PT+I_RW", "net", "rw", "vio"), ("V_PT+I_GT", "net", "gt", "vio"),
             ("V_LK+I_RW", "lk", "rw", "vio"), ("V_LK+I_GT", "lk", "gt", "vio"),
+            ("V_LKN+I_RW", "lkn", "rw", "vio"), ("V_LKN+I_GT", "lkn", "gt", "vio"),
             ("V_GT+I_RW", "true", "rw", "vio"), ("V_GT+I_GT", "true", "gt", "vio"),
             ("V_PT (VO)", "net", "rw", "vo"), ("V_LK (VO)", "lk", "rw", "vo"),
+            ("V_LKN (VO)", "lkn", "rw", "vo"),
             ("V_GT (VO)", "true", "rw", "vo"))
 
 
@@ -67,6 +70,8 @@ def available(seq: Sequence) -> list[tuple[str, str, str, str]]:
 def _wrapper(targets: str, seq: Sequence):  # noqa: ANN202
     if targets == "lk":
         return LucasKanadeTargets
+    if targets == "lkn":
+        return lambda fe: LucasKanadeTargets(fe, normalise=True)
     if targets == "true":
         return lambda fe: TrueTargets(fe, seq)
     return None

@@ -101,3 +101,42 @@ class Frontend(Protocol):
     def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                 init_uv: torch.Tensor) -> EdgeSet:
         """Targets and confidences for edges starting at reprojections ``init_uv`` (E,2)."""
+
+
+class TargetWrapper:
+    """A front end that keeps ``inner``'s patches and confidences and replaces its targets
+    (:meth:`_targets`); delegates the rest of the protocol (and any other attribute)."""
+
+    def __init__(self, inner: Frontend, suffix: str) -> None:
+        self.inner = inner
+        self.name = f"{inner.name}+{suffix}"
+        self.confidence_power = inner.confidence_power
+
+    def __getattr__(self, attr: str) -> object:
+        if attr == "inner":  # not yet set (copy, unpickling): no recursion
+            raise AttributeError(attr)
+        if attr.startswith("predict_"):  # the learner's paths would bypass the new targets
+            raise ArgumentError(f"{type(self).__name__} is for frozen tracking: no {attr}")
+        return getattr(self.inner, attr)
+
+    def add_frame(self, frame_id: int, image: np.ndarray) -> None:
+        self.inner.add_frame(frame_id, image)
+
+    def remove_frame(self, frame_id: int) -> None:
+        self.inner.remove_frame(frame_id)
+
+    def select_patches(self, frame_id: int, n: int, generator: torch.Generator | None = None
+                       ) -> torch.Tensor:
+        return self.inner.select_patches(frame_id, n, generator)
+
+    def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
+                init_uv: torch.Tensor, **kwargs: object) -> EdgeSet:
+        es = self.inner.predict(patches, edge_patch, edge_dst, init_uv, **kwargs)
+        if len(es) == 0:
+            return es
+        target = self._targets(es).to(es.target_uv.dtype)
+        return EdgeSet(es.patches, es.edge_patch, es.edge_dst, es.init_uv, target,
+                       es.confidence)
+
+    def _targets(self, es: EdgeSet) -> torch.Tensor:
+        raise NotImplementedError

@@ -10,19 +10,16 @@ network predicts the random-walk mean, b_hat_k = b_{k-1}.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 from torch import nn
 
 from avio.data.types import ImuSamples
 from avio.errors import ArgumentError, ConfigError, WeightsError
-from avio.io_utils import atomic_write_with
+from avio.learning.module_file import load_weights, meta_path, read_meta, save_module
 
 META_FORMAT = "avio.bias_net/1"
 
@@ -134,50 +131,20 @@ class BiasNet(nn.Module):
 
     def save(self, path: str | Path) -> None:
         """Weights to ``path`` (safetensors) and meta to ``path`` + ``.json``, atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        atomic_write_with(path, lambda tmp: save_file(tensors, tmp))
-        meta = json.dumps(self.meta(), indent=2)
-        atomic_write_with(_meta_path(path), lambda tmp: Path(tmp).write_text(meta))
+        save_module(path, self, self.meta())
 
     @staticmethod
     def load(path: str | Path) -> BiasNet:
         """A network from ``save``'s two files; ``WeightsError`` names the file and the problem."""
         path = Path(path)
-        meta_path = _meta_path(path)
-        for p in (path, meta_path):
-            if not p.is_file():
-                raise WeightsError(p, "file not found")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise WeightsError(meta_path, f"not valid JSON ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("format") != META_FORMAT:
-            raise WeightsError(meta_path, f"expected format {META_FORMAT!r}")
+        meta = read_meta(path, META_FORMAT)
         try:
             net = BiasNet(int(meta["hidden"]),
                           BiasNormalization(**{k: tuple(v) for k, v in meta["norm"].items()}))
         except (KeyError, TypeError, ConfigError) as exc:
-            raise WeightsError(meta_path, f"bad metadata ({exc})") from None
-        try:
-            tensors = load_file(str(path))
-        except (SafetensorError, OSError) as exc:
-            raise WeightsError(path, f"not a safetensors file ({exc})") from None
-        expected = net.state_dict()
-        if set(tensors) != set(expected):
-            raise WeightsError(path, f"tensor names differ from the network's: "
-                                     f"missing {sorted(set(expected) - set(tensors))}, "
-                                     f"unexpected {sorted(set(tensors) - set(expected))}")
-        for k, v in tensors.items():
-            if v.shape != expected[k].shape:
-                raise WeightsError(path, f"{k}: shape {tuple(v.shape)}, network expects "
-                                         f"{tuple(expected[k].shape)}")
-        net.load_state_dict(tensors)
+            raise WeightsError(meta_path(path), f"bad metadata ({exc})") from None
+        load_weights(path, net)
         return net
 
-
-def _meta_path(path: Path) -> Path:
-    return path.with_name(path.name + ".json")
 
 

@@ -32,13 +32,14 @@ from avio.imu.preintegration import preintegrate
 from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet
 from avio.learning.correspondence import calibration_bce
+from avio.learning.gate import local_contrast
 from avio.learning.photometric import grey_image, match_photometric_loss, photometric_loss
 
 log = logging.getLogger(__name__)
 
 MODULES = ("visual", "imu")
 VISUAL_LOSSES = ("ba", "match", "both", "none")
-VISUAL_PARAMS = ("all", "delta_head", "conf_head")
+VISUAL_PARAMS = ("all", "delta_head", "conf_head", "refiner")
 ANCHOR_MODES = ("edge", "quantile")
 ANCHOR_REACHES = ("all", "head")
 MATCH_WEIGHTINGS = ("none", "solver")
@@ -64,6 +65,9 @@ class LearningConfig:
     photometric_radius: int = 1  # patch (2r+1)^2 pixels
     photometric_zero_mean: bool = True
     image_blur_sigma: float = 1.0  # px, images blurred before the photometric loss
+    # the photometric losses on contrast-normalised images (avio.learning.gate.local_contrast,
+    # not in the paper): a lighting or exposure change between frames does not count as error
+    photometric_contrast: bool = False
     # Start-jitter replay (not in the paper): with > 0, every learning frame also predicts all
     # edges from starts moved by Gaussian noise of this sigma (full-resolution px, clipped at
     # 3 sigma) and adds the match loss of those targets. Tracking with the IMU hands the
@@ -74,8 +78,16 @@ class LearningConfig:
     # which of the correspondence predictor's weights the visual loss updates: "all",
     # "delta_head" (the last flow layer only: the confidences, which the solver's weights come
     # from, stay exactly the pre-trained ones) or "conf_head" (the last confidence layer only:
-    # the matches stay the pre-trained ones, the solver's weights of them learn)
+    # the matches stay the pre-trained ones, the solver's weights of them learn) or "refiner"
+    # (the network stays the pre-trained one; the learned photometric refiner after it,
+    # avio.learning.refiner, adapts: the predictor handed to the learner is the refiner)
     visual_params: str = "all"
+    # L2-SP (not in the paper; 0 = off): each step's gradient gets this weight times
+    # (theta - theta_0), the pull of the squared distance to the weights learning began with
+    # (the pre-trained ones), so that online steps cannot wander far from what pre-training
+    # taught. One weight per module: the refiner has 5 parameters, the bias GRU thousands.
+    l2sp_visual: float = 0.0
+    l2sp_imu: float = 0.0
     # Confidence anchor (not in the paper; 0 = off): this weight times the mean squared change
     # of the predictor's confidences against the weights learning began with, on the same
     # edges. The solver's weights come from the confidences, and the match loss does not
@@ -125,6 +137,14 @@ class LearningConfig:
                                                 or self.confidence_target > 0):
             raise ConfigError("visual_loss none needs start_jitter_px or confidence_target > 0 "
                               "(otherwise the visual predictor has nothing to learn from)")
+        if self.visual_params == "refiner" and (self.start_jitter_px > 0
+                                                or self.confidence_anchor > 0
+                                                or self.confidence_target > 0):
+            raise ConfigError("visual_params refiner learns the refiner alone: start_jitter_px, "
+                              "confidence_anchor and confidence_target concern the network and "
+                              "must be 0")
+        if not (self.l2sp_visual >= 0 and self.l2sp_imu >= 0):
+            raise ConfigError("l2sp_visual and l2sp_imu must be >= 0")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
                 not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0 or \
                 not self.confidence_target >= 0:
@@ -135,8 +155,10 @@ class LearningConfig:
 # The paper's schedule, and one that learns within a few CPU epochs (docs/online_learning.md).
 PRESETS = {
     "paper": LearningConfig(),
-    "cpu": LearningConfig(visual_every=10, visual_lr=1e-4, visual_loss="match", imu_lr=1e-4,
-                          imu_lr_trusted=1e-5),
+    "cpu": LearningConfig(visual_every=1, visual_lr=3e-1, visual_loss="both", imu_lr=1e-4,
+                          photometric_contrast=True, photometric_radius=2,
+                          imu_lr_trusted=1e-5, visual_params="refiner", l2sp_visual=1e-3,
+                          l2sp_imu=1e-3),
 }
 
 
@@ -171,9 +193,11 @@ class _GuardedOptimizer:
     the last good state after ``rollback_after`` bad steps in a row."""
 
     def __init__(self, name: str, module: nn.Module, lr: float, cfg: LearningConfig,
-                 stats: LearningStats) -> None:
+                 stats: LearningStats, l2sp: float = 0.0) -> None:
         self.name, self.module, self.cfg, self.stats = name, module, cfg, stats
         self.params = [p for p in module.parameters() if p.requires_grad]
+        self.l2sp = l2sp
+        self.origin = [p.detach().clone() for p in self.params]  # theta_0 of L2-SP
         self.opt = torch.optim.Adam(self.params, lr=lr)
         self.recent: deque[float] = deque(maxlen=50)
         self.bad = 0
@@ -245,6 +269,10 @@ class _GuardedOptimizer:
         if not all(bool(torch.isfinite(g).all()) for g in grads):
             self._reject("non-finite gradient")
             return False
+        if self.l2sp > 0:
+            for p, p0 in zip(self.params, self.origin, strict=True):
+                if p.grad is not None:
+                    p.grad.add_(p.detach() - p0, alpha=self.l2sp)
         torch.nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
         self.opt.step()
         self.opt.zero_grad(set_to_none=True)
@@ -290,8 +318,8 @@ def calibration_loss(confidence: torch.Tensor, target_uv: torch.Tensor, R_wb: to
 def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:
     """The part of the predictor the visual loss updates (``visual_params``); with a head
     (``delta_head``, ``conf_head``) the rest is frozen (requires_grad off), so no gradient is
-    computed for it."""
-    if cfg.visual_params == "all":
+    computed for it. With ``refiner`` the predictor handed over is the refiner: all of it."""
+    if cfg.visual_params in ("all", "refiner"):
         return predictor
     name = cfg.visual_params.removesuffix("_head")
     head = getattr(predictor, name, None)
@@ -319,9 +347,11 @@ class OnlineLearner:
         self.bias_net = bias_net
         self.visual = (None if predictor is None else
                        _GuardedOptimizer("visual", _visual_trainable(predictor, self.cfg),
-                                         self.cfg.visual_lr, self.cfg, self.stats))
+                                         self.cfg.visual_lr, self.cfg, self.stats,
+                                         self.cfg.l2sp_visual))
         self.imu = (None if bias_net is None else
-                    _GuardedOptimizer("imu", bias_net, self.cfg.imu_lr, self.cfg, self.stats))
+                    _GuardedOptimizer("imu", bias_net, self.cfg.imu_lr, self.cfg, self.stats,
+                                      self.cfg.l2sp_imu))
         # the predictor as this learner got it, frozen: what the confidence anchor holds to
         self.anchor = (None if predictor is None or self.cfg.confidence_anchor <= 0 else
                        copy.deepcopy(predictor).requires_grad_(False))
@@ -360,6 +390,8 @@ class OnlineLearner:
     # ------------------------------------------------------------------ images
     def add_image(self, frame_id: int, image_u8: np.ndarray) -> None:
         """Keep the frame's (blurred) intensities for the photometric loss."""
+        if self.cfg.photometric_contrast:
+            image_u8 = local_contrast(image_u8)
         self.images[int(frame_id)] = grey_image(image_u8, self.cfg.image_blur_sigma)
 
     def keep_images(self, frame_ids: list[int]) -> None:
