@@ -35,6 +35,7 @@ from avio.vio.adaptive import (  # noqa: F401  (re-exported: the adaptive mode's
     GateState,
     Predictors,
     apply_gate,
+    fmt_metric,
     kill_point,
     load_predictors,
     log_row,
@@ -64,10 +65,6 @@ def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str 
                            calib, topics, measure=evaluate_run)
     plot_adaptation(Path(out), rows, Path(data), {"calib": calib, **(topics or {})})
     return rows
-
-
-def _fmt(x: float | None) -> str:
-    return "-" if x is None else f"{x:.4f}"
 
 
 def plot_adaptation(out: Path, rows: list[dict], data: Path,
@@ -160,7 +157,7 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                              **{k: row[k] for k in ("ate_se3_m", "ate_sim3_m",
                                                     "epipolar_median_px", "fps")}})
                 log.info("ablation %s %s trial %d: SE(3) %s m, Sim(3) %s m", name, method,
-                         trial, _fmt(row["ate_se3_m"]), _fmt(row["ate_sim3_m"]))
+                         trial, fmt_metric(row["ate_se3_m"]), fmt_metric(row["ate_sim3_m"]))
                 _write_ablation(out, runs)
     pairs = {}
     for s in seqs:

@@ -362,11 +362,16 @@ def apply_gate(learner: OnlineLearner, gate: GateState, criterion: float, margin
     return decision
 
 
+def frames_tracked(seq: Sequence, cfg: AdaptConfig) -> int:
+    """How many frames of ``seq`` a pass tracks (``cfg.max_frames`` at most)."""
+    return len(seq) if cfg.max_frames is None else min(len(seq), cfg.max_frames)
+
+
 def gate_criterion(seq: Sequence, result: dict, collector: MapCollector, cfg: AdaptConfig
                    ) -> float:
     """The gate's criterion of a frozen pass: the mean far-view error (px,
     :func:`avio.learning.gate.far_view_error`) of the map points of the held-out frames."""
-    n = len(seq) if cfg.max_frames is None else min(len(seq), cfg.max_frames)
+    n = frames_tracked(seq, cfg)
     images: dict[int, np.ndarray] = {}
 
     def image_of(i: int) -> np.ndarray:
@@ -471,7 +476,7 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
             if "imu" in cfg.modules:
                 imu_lr = cfg.schedule.imu_lr_trusted if bias_in_ba else cfg.schedule.imu_lr
                 learner.set_imu_lr(imu_lr)
-            n = len(seq) if cfg.max_frames is None else min(len(seq), cfg.max_frames)
+            n = frames_tracked(seq, cfg)
             switches = None
             if cfg.gate.enabled:
                 switches = learning_switches(held_out(n, cfg.gate), cfg.modules)
@@ -504,7 +509,7 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
     for r in rows:
         board.epoch(r)
         log.info("epoch %d %s (%s): ATE SE(3) %s m, Sim(3) %s m, %.0f s", epoch, r["sequence"],
-                 r["role"], _fmt(r["ate_se3_m"]), _fmt(r["ate_sim3_m"]),
+                 r["role"], fmt_metric(r["ate_se3_m"]), fmt_metric(r["ate_sim3_m"]),
                  time.perf_counter() - t0)
     return rows
 
@@ -526,5 +531,6 @@ def _gate_step(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
             "refiner_alpha": result.get("refiner_alpha")}
 
 
-def _fmt(x: float | None) -> str:
+def fmt_metric(x: float | None) -> str:
+    """A metric for the log lines: four decimals, "-" when there is none."""
     return "-" if x is None else f"{x:.4f}"
