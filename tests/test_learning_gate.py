@@ -17,6 +17,7 @@ from avio.learning.gate import (
     GateConfig,
     GateDecision,
     far_view_error,
+    gated_switches,
     held_out,
     learning_switches,
     local_contrast,
@@ -102,6 +103,19 @@ def test_learning_switches_learn_exactly_outside_the_held_out_frames(period: int
         if i in switches:
             on = bool(switches[i])
         assert on == (not mask[i])
+
+
+@given(st.integers(1, 300), st.integers(0, 300), st.one_of(st.none(), st.integers(1, 320)))
+def test_gated_switches_learn_in_the_range_outside_the_held_out_frames(n: int, start: int,
+                                                                      stop: int | None) -> None:
+    mask = held_out(n, GateConfig())
+    switches = gated_switches(n, ("visual",), start, stop)
+    on = False
+    for i in range(n):
+        if i in switches:
+            on = bool(switches[i])
+        inside = i >= start and (stop is None or i < stop)
+        assert on == (inside and not mask[i])
 
 
 def test_gate_decision_needs_the_margin_and_a_finite_criterion() -> None:

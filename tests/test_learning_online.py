@@ -30,6 +30,7 @@ from avio.eval.adaptation import (
     AdaptConfig,
     _write_ablation,
     kill_point,
+    load_predictors,
     summarize_ablation,
 )
 from avio.eval.synthetic_windows import SmoothTrajectory
@@ -47,6 +48,14 @@ from avio.learning.photometric import (
     sample_bilinear,
 )
 from avio.learning.refiner import PhotometricRefiner
+from avio.learning.replay import (
+    BiasSamples,
+    RefinerSamples,
+    ReplayBuffer,
+    bias_samples,
+    refiner_samples,
+)
+from avio.vio.adaptive import track_once
 from avio.vio.run import imu_params_of
 from avio.vio.visual_inertial import VioConfig, VisualInertialOdometry
 
@@ -630,3 +639,112 @@ def test_a_checkpoint_that_cannot_be_written_keeps_the_old_one(tmp_path: Path,
     monkeypatch.undo()
     assert checkpoint.load_checkpoint(path) == {"epoch": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]  # no temp left
+
+
+# ------------------------------------------------------------------ replay of pre-training data
+def _refiner_samples(n: int, lk_right: bool) -> RefinerSamples:
+    """Edges whose exact target is the LK refinement (``lk_right``) or the network's own."""
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand((n, 2), generator=g, dtype=torch.float64) * 100
+    refined = target + 1.0
+    feats = torch.rand((n, 4), generator=g)
+    return RefinerSamples(target, refined, feats, torch.ones(n, dtype=torch.bool),
+                          refined.clone() if lk_right else target.clone())
+
+
+@pytest.mark.parametrize("lk_right", [True, False])
+def test_replay_reaches_the_refiner_through_the_visual_feedback(plane: Path, lk_right: bool
+                                                                ) -> None:
+    """The replay's ground-truth loss is part of the visual step: it alone gives the refiner
+    its gradient here (the scored targets do not depend on it), opening the refiner where
+    LK was right and closing it where the network was."""
+    pr = _plane_problem(plane)
+    true_uv, _ = reproject(pr["R"], pr["t"], pr["T_bc"], pr["K"], pr["uv"], pr["d"], pr["pf"],
+                           pr["ed"])
+    grads = {}
+    for weight in (0.0, 1.0):
+        refiner = PhotometricRefiner()
+        cfg = LearningConfig(visual_params="refiner", visual_loss="match", visual_every=1000,
+                             replay_weight=weight)
+        learner = OnlineLearner(refiner, None, config=cfg)
+        learner.replay = ReplayBuffer(_refiner_samples(64, lk_right), None, batch=32)
+        learner.start(("visual",))
+        for i in range(2):
+            learner.add_image(i, (pr["images"][i].numpy() * 255).round().astype(np.uint8))
+        target = (true_uv + 0.5).requires_grad_(True)
+        assert learner.visual_feedback([0, 1], pr["R"], pr["t"], pr["d"], pr["uv"], pr["pf"],
+                                       pr["ep"], pr["ed"], pr["K"], pr["T_bc"], target) > 0
+        grads[weight] = refiner.bias.grad
+    assert grads[0.0] is None
+    # d loss / d bias < 0: a step raises alpha (opens) when LK was right, lowers it otherwise
+    assert (float(grads[1.0]) < 0) == lk_right and float(grads[1.0]) != 0
+    with pytest.raises(ConfigError, match="replay"):
+        LearningConfig(visual_params="all", replay_weight=1.0)
+
+
+def test_replay_reaches_the_bias_gru_through_the_imu_feedback() -> None:
+    acc, gyro, dt, noise, states = _imu_intervals(0)
+    mask = np.ones(dt.shape, dtype=bool)
+    zero = np.zeros((acc.shape[0], 3))
+    f = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    n = 8
+    true_ba = torch.full((n, 3), 0.05)
+    samples = BiasSamples(f(acc[:1].repeat(n, 0)), f(gyro[:1].repeat(n, 0)),
+                          torch.ones((n, acc.shape[1]), dtype=torch.bool), torch.zeros(n, 3),
+                          torch.zeros(n, 3), true_ba, torch.zeros(n, 3))
+    norms = {}
+    for weight in (0.0, 1.0):
+        net = BiasNet()
+        learner = OnlineLearner(None, net, noise, LearningConfig(imu_every=1000,
+                                                                 replay_weight=weight,
+                                                                 visual_params="refiner"))
+        learner.replay = ReplayBuffer(None, samples, batch=4)
+        learner.start(("imu",))
+        learner.imu_feedback(acc, gyro, dt, mask, zero, zero, states)
+        norms[weight] = sum(float(p.grad.abs().sum()) for p in net.parameters()
+                            if p.grad is not None)
+    # at the true states the IMU loss is ~0: the replay's true bias is what pulls the GRU
+    assert norms[1.0] > 100 * max(norms[0.0], 1e-12)
+
+
+@pytest.mark.slow
+def test_replay_samples_of_a_rendered_sequence(room: Path) -> None:
+    with open_sequence(room) as seq:
+        b = bias_samples(seq)
+        gt = seq.groundtruth
+        assert len(b) >= len(seq) - 2 and b.mask.any(-1).all()
+        np.testing.assert_allclose(b.prev_ba[0].numpy(), gt.ba[np.searchsorted(
+            gt.t_ns, seq.frame_times_ns[0])], rtol=1e-6)
+        pred = load_predictors(None, None)
+        cfg = AdaptConfig(max_frames=30)
+        r = refiner_samples(seq, lambda wrap: track_once(seq, pred, cfg, False, None,
+                                                         wrap_frontend=wrap),
+                            PhotometricRefiner())
+    assert len(r) > 100 and bool(r.ok.all())
+    err_net = (r.target - r.true).norm(dim=-1)
+    assert float(err_net.max()) < 4.0 * np.sqrt(2)  # occlusions (far exact targets) left out
+    assert r.feats.shape == (len(r), 4) and bool(torch.isfinite(r.refined).all())
+
+
+@pytest.mark.slow
+def test_adapt_with_the_smoothing_teacher_records_smooths_and_checkpoints_it(room: Path,
+                                                                           tmp_path: Path
+                                                                           ) -> None:
+    """Epoch 0's frozen pass is smoothed into the teacher of epoch 1; the teacher is in the
+    checkpoint, so a resumed run keeps it."""
+    import dataclasses as dc
+
+    from avio.learning.online import learning_preset
+    from avio.learning.teacher import SmoothingTeacher
+    from avio.vio.adaptive import replay
+
+    cfg = AdaptConfig(epochs=1, max_frames=60,
+                      learning=dc.replace(learning_preset("cpu"), teacher="smoother"))
+    rows = replay(room, [], cfg, tmp_path, progress=False)
+    first = next(r for r in rows if r["epoch"] == 0)
+    assert first["teacher_keyframes"] > 5 and 0 < first["teacher_cost_ratio"] <= 1
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert isinstance(state["teacher"], SmoothingTeacher) and len(state["teacher"]) > 5
+    with pytest.raises(ConfigError, match="mode vio"):
+        AdaptConfig(mode="vo", modules=("visual",),
+                    learning=dc.replace(learning_preset("cpu"), teacher="smoother"))

@@ -144,17 +144,42 @@ def test_eval_odometry_labels_keep_same_named_sequences_apart(tmp_path: Path) ->
 
 def test_run_sequence_learn_adapts_the_refiner_and_keeps_the_network(short_seq: Path,
                                                                      tmp_path: Path) -> None:
-    """--learn visual,imu with the default schedule: the refiner after the network learns (its
-    weights written), the network itself is not touched (no adapted copy of it)."""
+    """--learn visual,imu with the default schedule, the gate off: the refiner after the
+    network learns (its weights written), the network itself is not touched (no adapted copy
+    of it)."""
     from avio.learning.refiner import PhotometricRefiner
 
     out = tmp_path / "learn"
     p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--out", str(out),
-              "--no-progress", "--threads", "1", "--learn", "visual,imu"])
+              "--no-progress", "--threads", "1", "--learn", "visual,imu", "--no-gate"])
     assert p.returncode == 0, p.stderr
     learned = json.loads((out / "summary.json").read_text())["learning"]
     assert learned["modules"] == ["imu", "visual"] and learned["learned"]["visual_steps"] > 0
+    assert learned["gate"] is None
     ref = PhotometricRefiner.load(out / "refiner_adapted.safetensors")
     assert float(ref.bias.detach()) != -3.0  # it moved from where it began
     assert not (out / "frontend_adapted.safetensors").exists()
     assert (out / "bias_adapted.safetensors").is_file()
+
+
+def test_run_sequence_learn_gate_decides_what_is_exported(short_seq: Path, tmp_path: Path
+                                                          ) -> None:
+    """--learn with the gate (the default): frozen passes before and after learning are
+    compared on the held-out frames; the weights are written only if the learned system won
+    there by the margin, and a stale file from an earlier run does not survive a refusal."""
+    from avio.learning.gate import GateConfig
+
+    out = tmp_path / "gated"
+    out.mkdir()
+    (out / "refiner_adapted.safetensors").write_bytes(b"stale")
+    p = _run(["scripts/run_sequence.py", "--data", str(short_seq), "--out", str(out),
+              "--no-progress", "--threads", "1", "--learn", "visual"])
+    assert p.returncode == 0, p.stderr
+    gate = json.loads((out / "summary.json").read_text())["learning"]["gate"]
+    before, after = gate["criterion_before_px"], gate["criterion_after_px"]
+    assert gate["keep"] == (np.isfinite(after) and (not np.isfinite(before) or
+                                                    after < (1 - GateConfig().margin) * before))
+    written = out / "refiner_adapted.safetensors"
+    assert written.is_file() == gate["keep"]
+    if gate["keep"]:
+        assert written.read_bytes() != b"stale"

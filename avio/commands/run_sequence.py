@@ -68,6 +68,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--learn-until", type=int, default=None, metavar="FRAME",
                     help="frame at which learning stops (default: the end)")
     ap.add_argument("--learning-preset", default="cpu", help="learning schedule: cpu or paper")
+    ap.add_argument("--no-gate", action="store_true",
+                    help="--learn without the safety gate: learn on every frame and export what "
+                         "was learned (default: the gate's held-out frames are not learned from, "
+                         "and the weights are exported only if frozen passes before and after "
+                         "learning show it helped on them)")
     ap.add_argument("--out", default=None, help="output folder (default: outputs/<name>_<fe>)")
     ap.add_argument("--json", metavar="PATH",
                     help="also write summary.json here; '-': print it on stdout (the human "
@@ -138,13 +143,41 @@ def _learning(args: argparse.Namespace, frontend: object, bias_net: object):  # 
     return learner, switches, bias_net, frontend
 
 
+def _judge_learned(seq: object, learner: object, frontend: object, bias_net: object,
+                   before: tuple, config: object, args: argparse.Namespace) -> dict:
+    """The safety gate of ``--learn``: frozen passes of the system before learning (the
+    networks as they were, ``before``) and after it, compared on the held-out frames."""
+    import dataclasses as dc
+
+    from avio.vio.adaptive import AdaptConfig, Predictors, judge_learned
+
+    learner.stop()
+    net0, bias0 = before
+    refiner = getattr(frontend, "refiner", None)
+    cfg = AdaptConfig(mode=args.mode, vio=config, max_frames=args.max_frames,
+                      seed=config.tracking.seed, modules=("visual",))
+    after = Predictors(frontend.net, bias_net if bias_net is not None else bias0, Path("."), {},
+                       refiner if learner.visual is not None else None)
+    pre = dc.replace(after, net=net0, bias_net=bias0, refiner=None)
+    return judge_learned(seq, pre, after, cfg, config.imu_bias == "learned",
+                         progress=not args.no_progress)
+
+
 def _save_learned(learner: object, frontend: object, bias_net: object, out: Path,
-                  args: argparse.Namespace) -> dict:
-    """Write the weights learned online into ``out``; what was learned, for summary.json."""
+                  args: argparse.Namespace, gate: dict | None = None) -> dict:
+    """Write the weights learned online into ``out`` (unless the ``gate`` kept nothing:
+    then none, and stale ones are removed); what was learned, for summary.json."""
     from avio.learning.checkpoint import export_weights
 
     learner.stop()
-    info = {"learned": learner.stats.summary(), "modules": sorted(learner.modules_ever)}
+    info = {"learned": learner.stats.summary(), "modules": sorted(learner.modules_ever),
+            "gate": gate}
+    if gate is not None and not gate["keep"]:
+        for name in ("refiner_adapted.safetensors", "frontend_adapted.safetensors",
+                     "bias_adapted.safetensors"):
+            for stale in (out / name, out / f"{name}.json", out / (name[:-12] + ".json")):
+                stale.unlink(missing_ok=True)
+        return info
     refiner = getattr(frontend, "refiner", None)
     if learner.visual is not None and refiner is not None:
         path = out / "refiner_adapted.safetensors"
@@ -236,8 +269,12 @@ def main(argv: list[str] | None = None) -> int:
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
                              edge_reuse_px=args.edge_reuse_px, mode=args.mode)
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
-    learner, switches = None, None
+    learner, switches, before = None, None, None
     if args.learn:
+        import copy
+
+        before = (copy.deepcopy(frontend.net), copy.deepcopy(bias_net)
+                  if bias_net is not None else BiasNet())
         learner, switches, bias_net, frontend = _learning(args, frontend, bias_net)
     if args.data is None:
         seed = DEFAULT_SEED if args.seed is None else args.seed
@@ -257,6 +294,12 @@ def main(argv: list[str] | None = None) -> int:
         governor = None if args.fixed_threads else ThreadGovernor(args.threads)
         on_frame = _listeners(collector.on_frame, viewer.on_frame if viewer else None,
                               governor)
+        if learner is not None and not args.no_gate:
+            from avio.learning.gate import gated_switches
+
+            n = len(seq) if args.max_frames is None else min(len(seq), args.max_frames)
+            switches = gated_switches(n, tuple(m for m in args.learn.split(",") if m),
+                                      args.learn_from, args.learn_until)
         if vio:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
                                          progress=not args.no_progress, bias_net=bias_net,
@@ -296,7 +339,9 @@ def main(argv: list[str] | None = None) -> int:
             summary["skipped_frames"] = result["skipped_frames"]
             write_keyframes(out / "keyframes.csv", result["keyframes"])
         if learner is not None:
-            summary["learning"] = _save_learned(learner, frontend, bias_net, out, args)
+            gate = (None if args.no_gate else
+                    _judge_learned(seq, learner, frontend, bias_net, before, config, args))
+            summary["learning"] = _save_learned(learner, frontend, bias_net, out, args, gate)
         est = Trajectory(result["t_ns"], result["p_wb"], result["R_wb"])
         summary["map"] = _write_map(collector, seq, est, out, "se3" if vio else "sim3",
                                     None if args.no_plot else f"{Path(path).name}, map, "

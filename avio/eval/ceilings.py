@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from avio.data.pose_interp import nearest_rows
 from avio.data.sequence import Sequence, open_sequence
@@ -29,15 +30,20 @@ from avio.eval.adaptation import (
     track_once,
 )
 from avio.frontend.ceiling import LucasKanadeTargets, TrueTargets
+from avio.frontend.edges import EdgeSet, Frontend, TargetWrapper
 from avio.io_utils import atomic_write_text
+from avio.learning.teacher import SmoothingTeacher, WindowRecorder
+from avio.vio.adaptive import Predictors
 
 log = logging.getLogger(__name__)
 
-# (name, targets: net | lk | lkn (LK on contrast-normalised images) | true,
+# (name, targets: net | lk | lkn (LK on contrast-normalised images) | sm (the smoothing
+#  teacher's: a frozen pass smoothed whole, avio.learning.teacher) | true,
 #  bias: rw (random walk) | gt (ground truth), mode)
 CEILINGS = (("V_PT+I_RW", "net", "rw", "vio"), ("V_PT+I_GT", "net", "gt", "vio"),
             ("V_LK+I_RW", "lk", "rw", "vio"), ("V_LK+I_GT", "lk", "gt", "vio"),
             ("V_LKN+I_RW", "lkn", "rw", "vio"), ("V_LKN+I_GT", "lkn", "gt", "vio"),
+            ("V_SM+I_RW", "sm", "rw", "vio"),
             ("V_GT+I_RW", "true", "rw", "vio"), ("V_GT+I_GT", "true", "gt", "vio"),
             ("V_PT (VO)", "net", "rw", "vo"), ("V_LK (VO)", "lk", "rw", "vo"),
             ("V_LKN (VO)", "lkn", "rw", "vo"),
@@ -67,7 +73,37 @@ def available(seq: Sequence) -> list[tuple[str, str, str, str]]:
             and (row[2] != "gt" or (gt is not None and gt.has_biases))]
 
 
-def _wrapper(targets: str, seq: Sequence):  # noqa: ANN202
+class TeacherTargets(TargetWrapper):
+    """``inner``'s patches and confidences with the smoothing teacher's targets where it
+    gives them (both frames smoothed), the network's elsewhere."""
+
+    def __init__(self, inner: Frontend, teacher: SmoothingTeacher) -> None:
+        super().__init__(inner, "smoothed")
+        self.teacher = teacher
+        self.given: list[float] = []  # fraction of the edges the teacher gave, per call
+
+    def _targets(self, es: EdgeSet) -> torch.Tensor:
+        p = es.patches
+        uv, ok = self.teacher.targets(p.frame.numpy(), p.uv.double().numpy(),
+                                      p.inv_depth.double().numpy(), es.edge_patch.numpy(),
+                                      es.edge_dst.numpy(), es.target_uv.detach().double().numpy())
+        self.given.append(float(ok.double().mean()))
+        return torch.where(ok[:, None], uv, es.target_uv.double())
+
+
+def teacher_of(seq: Sequence, pred: Predictors, cfg: AdaptConfig, seed: int
+               ) -> SmoothingTeacher:
+    """The smoothing teacher of a frozen pass of ``pred`` over ``seq`` (patch choice
+    ``seed``)."""
+    recorder = WindowRecorder()
+    track_once(seq, pred, cfg, False, None, seed=seed, on_frame=recorder.on_frame)
+    return SmoothingTeacher.from_recorder(recorder)[0]
+
+
+def _wrapper(targets: str, seq: Sequence, teacher: SmoothingTeacher | None = None
+             ):  # noqa: ANN202
+    if targets == "sm":
+        return lambda fe: TeacherTargets(fe, teacher)
     if targets == "lk":
         return LucasKanadeTargets
     if targets == "lkn":
@@ -108,9 +144,11 @@ def ceilings(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
                         continue
                     run_cfg = dataclasses.replace(cfg, mode=mode, modules=("visual",))
                     source = GroundTruthBias(seq.groundtruth, s) if bias == "gt" else None
+                    teacher = (teacher_of(seq, pred, run_cfg, trial) if targets == "sm"
+                               else None)
                     result, m = track_once(seq, pred, run_cfg, source is not None, None,
                                            seed=trial, progress=progress,
-                                           wrap_frontend=_wrapper(targets, seq),
+                                           wrap_frontend=_wrapper(targets, seq, teacher),
                                            bias_source=source)
                     runs.append({"sequence": name, "method": method, "trial": trial,
                                  "mode": mode, "ate_se3_m": m["ate_se3"]["rmse"],
@@ -142,7 +180,8 @@ def _write(out: Path, runs: list[dict]) -> dict:
             "for the VIO rows (their Sim(3) after it), Sim(3) for the visual-only (VO) rows; in "
             "brackets the improvement over V_PT+I_RW or V_PT (VO); scale: the Sim(3) alignment's "
             "scale (1 = metric). I_GT: the ground-truth bias as the learned bias. V_LK: the "
-            "network's targets refined by Lucas-Kanade (window 21 px, full resolution). V_GT: "
+            "network's targets refined by Lucas-Kanade (window 21 px, full resolution). V_SM: "
+            "the smoothing teacher's (a frozen pass solved whole, reprojected). V_GT: "
             "the exact targets from depth. Each keeps the network's patches and confidences.")
     atomic_write_text(out / "ceilings.md", "\n".join(lines) + "\n\n" + note + "\n")
     return doc

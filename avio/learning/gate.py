@@ -63,6 +63,15 @@ def learning_switches(mask: np.ndarray, modules: tuple[str, ...]) -> dict[int, t
     return out
 
 
+def gated_switches(n: int, modules: tuple[str, ...], start: int = 0, stop: int | None = None,
+                   cfg: GateConfig | None = None) -> dict[int, tuple[str, ...]]:
+    """The switches of one pass of ``n`` frames that learns ``modules`` from ``start`` until
+    ``stop`` (default: the end) except in the gate's held-out frames."""
+    active = np.zeros(n, dtype=bool)
+    active[start:stop] = True
+    return learning_switches(held_out(n, cfg or GateConfig()) | ~active, modules)
+
+
 @dataclass
 class GateDecision:
     """One comparison of a candidate with the kept state (lower criterion is better)."""

@@ -34,6 +34,8 @@ from avio.learning.bias_net import BiasNet
 from avio.learning.correspondence import calibration_bce
 from avio.learning.gate import local_contrast
 from avio.learning.photometric import grey_image, match_photometric_loss, photometric_loss
+from avio.learning.replay import ReplayBuffer
+from avio.learning.teacher import SmoothingTeacher
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +45,7 @@ VISUAL_PARAMS = ("all", "delta_head", "conf_head", "refiner")
 ANCHOR_MODES = ("edge", "quantile")
 ANCHOR_REACHES = ("all", "head")
 MATCH_WEIGHTINGS = ("none", "solver")
+TEACHERS = ("none", "smoother")
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,19 @@ class LearningConfig:
     # (docs/online_learning.md, "What limits the remedies", 3).
     confidence_target: float = 0.0
     confidence_target_px: float = 2.0
+    # A teacher with more information than the window (not in the paper; "none" = off):
+    # "smoother", the previous pass solved whole (avio.learning.teacher). Its targets enter the
+    # visual loss as teacher_weight x the Huber distance (teacher_huber_px) of each predicted
+    # match to the smoothed reprojection, and the IMU loss scores the smoothed states.
+    teacher: str = "none"
+    teacher_weight: float = 1.0
+    teacher_huber_px: float = 1.0
+    # Replay of pre-training clips (not in the paper; 0 = off): every learning step adds this
+    # weight times the ground-truth loss of a minibatch (replay_batch) of the project's own
+    # rendered pre-training data (avio.learning.replay): exact targets for the refiner, the
+    # true bias for the bias GRU. The refiner and the bias GRU only.
+    replay_weight: float = 0.0
+    replay_batch: int = 256
     max_grad_norm: float = 1.0  # gradient clipping of each step
     explode_factor: float = 20.0  # a loss above this x the running median is skipped
     rollback_after: int = 5  # consecutive bad steps before the weights roll back
@@ -120,7 +136,7 @@ class LearningConfig:
         if self.visual_every < 1 or self.imu_every < 1 or self.rollback_after < 1:
             raise ConfigError("visual_every, imu_every and rollback_after must be >= 1")
         for name in ("visual_lr", "imu_lr", "imu_lr_trusted", "max_grad_norm",
-                     "explode_factor", "confidence_target_px"):
+                     "explode_factor", "confidence_target_px", "teacher_huber_px"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.trust_bias_after <= 1:
@@ -129,7 +145,8 @@ class LearningConfig:
                               ("match_weighting", MATCH_WEIGHTINGS),
                               ("confidence_anchor_reach", ANCHOR_REACHES),
                               ("confidence_anchor_mode", ANCHOR_MODES),
-                              ("visual_loss", VISUAL_LOSSES)):
+                              ("visual_loss", VISUAL_LOSSES),
+                              ("teacher", TEACHERS)):
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {allowed}, got "
                                   f"{getattr(self, name)!r}")
@@ -143,8 +160,13 @@ class LearningConfig:
             raise ConfigError("visual_params refiner learns the refiner alone: start_jitter_px, "
                               "confidence_anchor and confidence_target concern the network and "
                               "must be 0")
-        if not (self.l2sp_visual >= 0 and self.l2sp_imu >= 0):
-            raise ConfigError("l2sp_visual and l2sp_imu must be >= 0")
+        if not (self.l2sp_visual >= 0 and self.l2sp_imu >= 0 and self.teacher_weight >= 0
+                and self.replay_weight >= 0 and self.replay_batch >= 1):
+            raise ConfigError("l2sp_visual, l2sp_imu, teacher_weight and replay_weight must be "
+                              ">= 0, replay_batch >= 1")
+        if self.replay_weight > 0 and self.visual_params not in ("refiner",):
+            raise ConfigError("replay serves the refiner and the bias GRU: it needs "
+                              "visual_params refiner")
         if self.photometric_radius < 0 or self.image_blur_sigma < 0 or \
                 not self.start_jitter_px >= 0 or not self.confidence_anchor >= 0 or \
                 not self.confidence_target >= 0:
@@ -359,6 +381,10 @@ class OnlineLearner:
         self.modules_ever: set[str] = set()  # every module started at some point
         self.images: dict[int, torch.Tensor] = {}
         self.generator = torch.Generator().manual_seed(seed)
+        # the smoothed previous pass (teacher: smoother); None until one is handed over
+        self.teacher: SmoothingTeacher | None = None
+        # pre-training clips with their ground truth (replay_weight > 0); None: no replay
+        self.replay: ReplayBuffer | None = None
 
     # ------------------------------------------------------------------ switching
     def start(self, modules: tuple[str, ...] | list[str] = MODULES) -> None:
@@ -443,17 +469,43 @@ class OnlineLearner:
             terms.append(match_photometric_loss(images, patch_uv[edge_patch],
                                                 patch_frame[edge_patch], jittered_uv, edge_dst,
                                                 r, zm))
+        if self.teacher is not None and self.cfg.teacher_weight > 0 and target_uv is not None:
+            loss, n = self.teacher_loss(frame_ids, inv_depth, patch_uv, patch_frame,
+                                        edge_patch, edge_dst, target_uv)
+            terms.append((self.cfg.teacher_weight * loss, n))
         if self.cfg.confidence_target > 0 and confidence is not None and target_uv is not None:
             loss, n = calibration_loss(confidence, target_uv, R_wb, t_wb, inv_depth, patch_uv,
                                        patch_frame, edge_patch, edge_dst, intrinsics, T_bc,
                                        self.cfg.confidence_target_px)
             terms.append((self.cfg.confidence_target * loss, n))
+        if self.replay is not None and self.cfg.replay_weight > 0:
+            loss = self.replay.refiner_loss(self.predictor)
+            if loss is not None:
+                terms.append((self.cfg.replay_weight * loss, 1))
         terms = [loss for loss, n in terms if n > 0 and loss.requires_grad]
         if not terms:
             return None
         if confidence_drift is not None and self.anchor is not None:
             terms.append(self.cfg.confidence_anchor * confidence_drift)
         return self.visual.learn(sum(terms), self.cfg.visual_every, self.stats.visual_losses)
+
+    def teacher_loss(self, frame_ids: list[int], inv_depth: torch.Tensor,
+                     patch_uv: torch.Tensor, patch_frame: torch.Tensor,
+                     edge_patch: torch.Tensor, edge_dst: torch.Tensor, target_uv: torch.Tensor
+                     ) -> tuple[torch.Tensor, int]:
+        """Mean Huber distance (``teacher_huber_px``) of the predicted matches ``target_uv``
+        (E,2, with gradients) to the teacher's targets, over the edges it gives; and how
+        many those are."""
+        ids = np.asarray(frame_ids, dtype=np.int64)
+        uv, ok = self.teacher.targets(ids[patch_frame.numpy()], patch_uv.detach().numpy(),
+                                      inv_depth.detach().numpy(), edge_patch.numpy(),
+                                      ids[edge_dst.numpy()], target_uv.detach().numpy())
+        if not bool(ok.any()):
+            return target_uv.sum() * 0.0, 0
+        dist = (target_uv[ok] - uv[ok].to(target_uv.dtype)).norm(dim=-1)
+        delta = self.cfg.teacher_huber_px
+        huber = torch.where(dist < delta, 0.5 * dist**2 / delta, dist - 0.5 * delta)
+        return huber.mean(), int(ok.sum())
 
     def confidence_drift(self, conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
         """Mean squared change of the confidences ``conf`` (E,2, with gradients) against the
@@ -474,20 +526,29 @@ class OnlineLearner:
 
     def imu_feedback(self, acc: np.ndarray, gyro: np.ndarray, dt: np.ndarray, mask: np.ndarray,
                      prev_ba: np.ndarray, prev_bg: np.ndarray,
-                     states: tuple[np.ndarray, ...], noise: ImuNoise | None = None
-                     ) -> float | None:
+                     states: tuple[np.ndarray, ...], noise: ImuNoise | None = None,
+                     frame_ids: list[int] | None = None) -> float | None:
         """IMU loss (Eq. 15-18) of intervals (B, N, 3) between optimised states
         ``(R_i, p_i, v_i, R_j, p_j, v_j)``; the bias is re-predicted with gradients from the
         previous VIBA biases ``prev_*`` (B, 3). ``noise``: the IMU's (default: the learner's).
-        Steps every ``imu_every`` frames."""
+        With a teacher and the intervals' ``frame_ids`` (B+1), the smoothed states replace
+        those the teacher has. Steps every ``imu_every`` frames."""
         if not self.learns("imu") or acc.shape[0] == 0:
             return None
+        if self.teacher is not None and frame_ids is not None:
+            smoothed, ok = self.teacher.interval_states(frame_ids)
+            states = tuple(np.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
+                           for a, b in zip(states, smoothed, strict=True))
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
         m = torch.as_tensor(np.asarray(mask), dtype=torch.bool)
         ba, bg = self.predict_bias(t(acc), t(gyro), m, t(prev_ba), t(prev_bg))
         noise = noise or self.imu_noise
         pre = preintegrate(t(acc), t(gyro), t(dt), ba, bg, noise, mask=m)
         loss = imu_loss(*(t(s) for s in states), pre, noise.gravity_vector)
+        if self.replay is not None and self.cfg.replay_weight > 0:
+            extra = self.replay.bias_loss(self.bias_net)
+            if extra is not None:
+                loss = loss + self.cfg.replay_weight * extra
         return self.imu.learn(loss, self.cfg.imu_every, self.stats.imu_losses)
 
     # ------------------------------------------------------------------ persistence

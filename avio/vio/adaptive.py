@@ -28,11 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from avio.config_io import config_to_dict
 from avio.data.sequence import Sequence, open_sequence
 from avio.data.trajectory import write_tum
-from avio.errors import ConfigError, DataError
+from avio.errors import AvioError, ConfigError, DataError
 from avio.frontend.edges import Frontend
 from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
 from avio.frontend.refined import RefinedFrontend
@@ -56,6 +57,15 @@ from avio.learning.gate import (
 )
 from avio.learning.online import MODULES, LearningConfig, OnlineLearner, learning_preset
 from avio.learning.refiner import PhotometricRefiner
+from avio.learning.replay import (
+    BiasSamples,
+    RefinerSamples,
+    ReplayBuffer,
+    bias_samples,
+    ensure_replay_clips,
+    refiner_samples,
+)
+from avio.learning.teacher import SmoothingTeacher, WindowRecorder
 from avio.vio.keyframe_map import MapCollector
 from avio.vio.run import (
     FrameListener,
@@ -77,7 +87,7 @@ LOG_COLUMNS = ("epoch", "sequence", "role", "ate_se3_m", "ate_sim3_m", "visual_l
                "imu_loss", "epipolar_median_px", "visual_steps", "imu_steps", "skipped_steps",
                "rollbacks", "bias_in_ba", "imu_lr", "fps", "wall_s", "refiner_alpha",
                "gate_criterion_px", "gate_kept_px", "gate_keep", "gate_candidate_ate_se3_m",
-               "gate_s")
+               "gate_s", "teacher_keyframes", "teacher_cost_ratio", "teacher_s")
 FRONTEND_FILE = "frontend_adapted.safetensors"
 BIAS_FILE = "bias_adapted.safetensors"
 REFINER_FILE = "refiner_adapted.safetensors"
@@ -112,6 +122,9 @@ class AdaptConfig:
         if self.mode == "vo" and "imu" in self.modules:
             raise ConfigError("visual-only adaptation (mode vo) learns the visual module only")
         learning_preset(self.preset)
+        if self.mode == "vo" and self.schedule.teacher != "none":
+            raise ConfigError("the smoothing teacher solves the visual-inertial pass: it needs "
+                              "mode vio")
 
     @staticmethod
     def config_section_base(name: str, data: Mapping[str, Any]) -> LearningConfig | None:
@@ -385,12 +398,91 @@ def gate_criterion(seq: Sequence, result: dict, collector: MapCollector, cfg: Ad
     return err["mean_px"]
 
 
+REPLAY_EDGES_PER_CLIP = 4000  # refiner replay edges kept of each clip (a random subset)
+
+
+def replay_buffer(pred: Predictors, cfg: AdaptConfig, progress: bool = False
+                  ) -> ReplayBuffer | None:
+    """The replay buffer of the pre-training clips (rendered once into the cache) when the
+    schedule replays (``replay_weight`` > 0): the refiner's edges of a frozen pass of the
+    pre-trained network over each clip, and the bias GRU's intervals; None otherwise."""
+    sched = cfg.schedule
+    if sched.replay_weight <= 0:
+        return None
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    edges, intervals = [], []
+    frozen = dataclasses.replace(pred, refiner=None)
+    clip_cfg = dataclasses.replace(cfg, mode="vio")
+    for path in ensure_replay_clips(progress):
+        with open_sequence(path) as seq:
+            if "visual" in cfg.modules and pred.refiner is not None:
+                r = refiner_samples(seq, lambda wrap, seq=seq: track_once(
+                    seq, frozen, clip_cfg, False, None, wrap_frontend=wrap), pred.refiner)
+                keep = rng.permutation(len(r))[:REPLAY_EDGES_PER_CLIP]
+                edges.append(RefinerSamples(*(getattr(r, f)[keep] for f in
+                                              ("target", "refined", "feats", "ok", "true"))))
+            if "imu" in cfg.modules:
+                intervals.append(bias_samples(seq))
+    bias = None
+    if intervals:
+        bias = BiasSamples(*(torch.cat([getattr(b, f.name) for b in intervals])
+                             for f in dataclasses.fields(BiasSamples)))
+    buf = ReplayBuffer(RefinerSamples.cat(edges) if edges else None, bias,
+                       batch=sched.replay_batch, seed=cfg.seed,
+                       sigma_acc=cfg.vio.bias_prior_sigma_acc,
+                       sigma_gyro=cfg.vio.bias_prior_sigma_gyro)
+    log.info("replay buffer: %d refiner edges, %d bias intervals (%.0f s)",
+             0 if buf.refiner is None else len(buf.refiner),
+             0 if buf.bias is None else len(buf.bias), time.perf_counter() - t0)
+    return buf
+
+
+def listeners(*fns: FrameListener | None) -> FrameListener | None:
+    """One frame listener calling each of ``fns`` that is not None (None if none is)."""
+    live = [f for f in fns if f is not None]
+    if not live:
+        return None
+
+    def each(i: int, tracker: object) -> None:
+        for f in live:
+            f(i, tracker)
+
+    return each
+
+
+def teacher_recorder(cfg: AdaptConfig) -> WindowRecorder | None:
+    """A recorder of the pass when the schedule learns from the smoothing teacher."""
+    return WindowRecorder() if cfg.schedule.teacher == "smoother" else None
+
+
+def hand_teacher(learner: OnlineLearner, recorder: WindowRecorder | None) -> dict:
+    """Smooth the recorded pass and make it ``learner``'s teacher; the log fields (none
+    without a recorder; a pass that cannot be smoothed leaves the previous teacher)."""
+    if recorder is None:
+        return {}
+    t0 = time.perf_counter()
+    try:
+        teacher, res = SmoothingTeacher.from_recorder(recorder)
+    except AvioError as exc:
+        log.warning("the pass could not be smoothed (%s); the teacher stays as it was", exc)
+        return {}
+    learner.teacher = teacher
+    return {"teacher_keyframes": len(teacher), "teacher_cost_ratio":
+            res.cost_after / res.cost_before if res.cost_before > 0 else None,
+            "teacher_s": time.perf_counter() - t0}
+
+
 def _gated_pass(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bool,
-                progress: bool, measure: Measure | None) -> tuple[dict, dict | None, float]:
-    """A frozen pass with the current weights and its gate criterion."""
+                progress: bool, measure: Measure | None,
+                recorder: WindowRecorder | None = None) -> tuple[dict, dict | None, float]:
+    """A frozen pass with the current weights and its gate criterion (recorded by
+    ``recorder`` when given)."""
     collector = MapCollector()
     result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress,
-                                 on_frame=collector.on_frame, measure=measure)
+                                 on_frame=listeners(collector.on_frame,
+                                                    recorder and recorder.on_frame),
+                                 measure=measure)
     return result, metrics, gate_criterion(seq, result, collector, cfg)
 
 
@@ -418,6 +510,7 @@ def replay(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str
     with open_sequence(data, **open_kw) as seq:
         noise = imu_params_of(seq)
     learner = make_learner(pred, cfg, noise)
+    learner.replay = replay_buffer(pred, cfg, progress)
     gate = GateState(initial=copy.deepcopy(learner.state_dict()))
     rows: list[dict] = []
     done = -1
@@ -425,6 +518,7 @@ def replay(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str
         learner.load_state_dict(state["learner"])
         rows, done = state["rows"], int(state["epoch"])
         gate = GateState(**(state.get("gate") or {"initial": gate.initial}))
+        learner.teacher = state.get("teacher")
         log.info("resuming after epoch %d from %s", done, ckpt_path)
     board = _Board(out / "tensorboard", purge_step=None if state is None else done + 1)
     try:
@@ -437,7 +531,8 @@ def replay(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str
                 save_checkpoint(ckpt_path, {"epoch": epoch, "rows": rows,
                                             "fingerprint": fingerprint,
                                             "learner": learner.state_dict(),
-                                            "gate": dataclasses.asdict(gate)})
+                                            "gate": dataclasses.asdict(gate),
+                                            "teacher": learner.teacher})
             except OSError as exc:
                 why = exc.strerror or str(exc)
                 raise DataError(out, f"cannot write epoch {epoch}'s results ({why}); the "
@@ -461,16 +556,19 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
     extra: dict = {}
     t0 = time.perf_counter()
     with open_sequence(data, **open_kw) as seq:
+        recorder = teacher_recorder(cfg)
         if epoch == 0:  # the pre-trained system: without the refiner, which is not trained
             before = dataclasses.replace(pred, refiner=None)
             if cfg.gate.enabled:
                 result, metrics, crit = _gated_pass(seq, before, cfg, bias_in_ba, progress,
-                                                    measure)
+                                                    measure, recorder)
                 gate.criterion, gate.kept = crit, None
                 extra = {"gate_criterion_px": crit, "gate_kept_px": crit}
             else:
                 result, metrics = track_once(seq, before, cfg, bias_in_ba, None,
-                                             progress=progress, measure=measure)
+                                             progress=progress, measure=measure,
+                                             on_frame=recorder and recorder.on_frame)
+            extra |= hand_teacher(learner, recorder)
             stats = None
         else:
             if "imu" in cfg.modules:
@@ -484,16 +582,22 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
                 learner.start(cfg.modules)
             # each epoch its own patch choice: an epoch the gate rolled back is not replayed
             # exactly the same
+            # without the gate, the learning pass itself teaches the next epoch
+            learn_rec = None if cfg.gate.enabled else recorder
             result, metrics = track_once(seq, pred, cfg, bias_in_ba, learner, progress=progress,
-                                         on_frame=kill_point(epoch), switches=switches,
-                                         seed=cfg.seed + epoch - 1, measure=measure)
+                                         on_frame=listeners(kill_point(epoch), learn_rec
+                                                            and learn_rec.on_frame),
+                                         switches=switches, seed=cfg.seed + epoch - 1,
+                                         measure=measure)
             learner.stop()
             done = learner.reset_stats()
             board.losses(epoch, done, result["frames"])
             stats = done.summary()
             if cfg.gate.enabled:
                 extra = _gate_step(seq, pred, cfg, bias_in_ba, learner, gate, progress,
-                                   measure)
+                                   measure, recorder)
+            else:
+                extra = hand_teacher(learner, learn_rec)
         write_tum(out / "trajectories" / f"epoch{epoch:03d}.txt", result["t_ns"],
                   result["p_wb"], result["R_wb"])
     rows.append(log_row(epoch, data.name, "adapt", result, metrics, stats,
@@ -514,21 +618,42 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
     return rows
 
 
+def judge_learned(seq: Sequence, before: Predictors, after: Predictors, cfg: AdaptConfig,
+                  bias_in_ba: bool, progress: bool = False) -> dict:
+    """The safety gate of one learning pass that cannot be replayed with the candidate
+    mid-way (``run_sequence.py --learn``): frozen passes of the system ``before`` learning and
+    ``after`` it, and whether ``after`` beats it on the held-out frames by the gate's margin
+    (what the run may export). Returns the criteria, the decision and the passes' time."""
+    t0 = time.perf_counter()
+    crit = {}
+    for name, pred in (("before", before), ("after", after)):
+        crit[name] = _gated_pass(seq, pred, cfg, bias_in_ba, progress, None)[2]
+    decision = GateDecision.of(crit["after"], crit["before"], cfg.gate.margin)
+    log.info("gate: learned %.3f px against pre-trained %.3f px: %s", crit["after"],
+             crit["before"], "kept" if decision.keep else "not kept")
+    return {"criterion_before_px": crit["before"], "criterion_after_px": crit["after"],
+            "keep": decision.keep, "gate_s": time.perf_counter() - t0}
+
+
 def _gate_step(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bool,
                learner: OnlineLearner, gate: GateState, progress: bool,
-               measure: Measure | None) -> dict:
+               measure: Measure | None, recorder: WindowRecorder | None = None) -> dict:
     """The safety gate after a learning pass: the candidate's frozen criterion against the
-    kept state's; keeps the candidate or rolls the learner back. Returns the log fields."""
+    kept state's; keeps the candidate or rolls the learner back. A kept candidate's pass,
+    recorded by ``recorder``, becomes the teacher; a rolled-back one's is discarded. Returns
+    the log fields."""
     t0 = time.perf_counter()
-    result, metrics, crit = _gated_pass(seq, pred, cfg, bias_in_ba, progress, measure)
+    result, metrics, crit = _gated_pass(seq, pred, cfg, bias_in_ba, progress, measure,
+                                        recorder)
     decision = apply_gate(learner, gate, crit, cfg.gate.margin, bias_in_ba)
     log.info("gate: candidate %.3f px against kept %.3f px: %s", crit, decision.kept,
              "kept" if decision.keep else "rolled back")
-    return {"gate_criterion_px": crit, "gate_kept_px": gate.criterion,
-            "gate_keep": decision.keep,
-            "gate_candidate_ate_se3_m": (metrics or {}).get("ate_se3", {}).get("rmse"),
-            "gate_s": time.perf_counter() - t0,
-            "refiner_alpha": result.get("refiner_alpha")}
+    out = {"gate_criterion_px": crit, "gate_kept_px": gate.criterion,
+           "gate_keep": decision.keep,
+           "gate_candidate_ate_se3_m": (metrics or {}).get("ate_se3", {}).get("rmse"),
+           "gate_s": time.perf_counter() - t0,
+           "refiner_alpha": result.get("refiner_alpha")}
+    return out | (hand_teacher(learner, recorder) if decision.keep else {})
 
 
 def fmt_metric(x: float | None) -> str:

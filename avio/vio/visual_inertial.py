@@ -244,6 +244,9 @@ class VisualInertialOdometry(VisualOdometry):
         # the last solved round's matches (edges, targets, weights, source frame ids): what
         # the marginalisation of the oldest keyframe linearises its patches' factors with
         self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        # called with (frame ids, window, solution) after every accepted VIBA round (observers:
+        # avio.learning.teacher.WindowRecorder); they must not change what they are handed
+        self.solved_listeners: list[Callable[[list[int], Window, Window], None]] = []
 
     # ----------------------------------------------------------------------------- tracking
     def track(self, frame_id: int, t_ns: int, image: np.ndarray | Callable[[], np.ndarray],
@@ -405,6 +408,8 @@ class VisualInertialOdometry(VisualOdometry):
             return None
         self._read_back(out)
         self._last_match = (edges, target, weight, g.patch_frame[edges.patch].clone())
+        for listener in self.solved_listeners:
+            listener(list(g.frame_ids), window, out)
         if self.learning is not None:
             t0 = time.perf_counter()
             self._feed_back(window, out, iters)
@@ -435,7 +440,7 @@ class VisualInertialOdometry(VisualOdometry):
                       out.v_w[1:])
             learning.imu_feedback(window.imu_acc, window.imu_gyro, window.imu_dt,
                                   window.imu_mask, out.bias_acc[prev], out.bias_gyro[prev],
-                                  states, self.params)
+                                  states, self.params, list(self.graph.frame_ids))
 
     def _detect_still(self, edges: Edges, target_uv: torch.Tensor) -> None:
         """Flag the newest frame as standing still when the IMU of the last
