@@ -33,7 +33,12 @@ from avio.imu.residuals import imu_loss
 from avio.learning.bias_net import BiasNet
 from avio.learning.correspondence import calibration_bce
 from avio.learning.gate import local_contrast
-from avio.learning.photometric import grey_image, match_photometric_loss, photometric_loss
+from avio.learning.photometric import (
+    grey_image,
+    huber,
+    match_photometric_loss,
+    photometric_loss,
+)
 from avio.learning.replay import ReplayBuffer
 from avio.learning.teacher import SmoothingTeacher
 
@@ -503,9 +508,7 @@ class OnlineLearner:
         if not bool(ok.any()):
             return target_uv.sum() * 0.0, 0
         dist = (target_uv[ok] - uv[ok].to(target_uv.dtype)).norm(dim=-1)
-        delta = self.cfg.teacher_huber_px
-        huber = torch.where(dist < delta, 0.5 * dist**2 / delta, dist - 0.5 * delta)
-        return huber.mean(), int(ok.sum())
+        return huber(dist, self.cfg.teacher_huber_px).mean(), int(ok.sum())
 
     def confidence_drift(self, conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
         """Mean squared change of the confidences ``conf`` (E,2, with gradients) against the

@@ -126,3 +126,9 @@ def _patch_difference(images: torch.Tensor, src: torch.Tensor, src_uv: torch.Ten
     w = weight.detach().to(I_t.dtype)[ok]
     err = (I_t - I_s).abs().mean(-1)
     return (w * err).sum() / w.sum().clamp_min(1e-12), int(ok.sum())
+
+
+def huber(dist: torch.Tensor, delta: float) -> torch.Tensor:
+    """Huber penalty of distances ``dist`` (quadratic below ``delta``, linear above, scaled so
+    that its slope is 1 beyond ``delta``): the geometric losses of the teacher and the replay."""
+    return torch.where(dist < delta, 0.5 * dist**2 / delta, dist - 0.5 * delta)

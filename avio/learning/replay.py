@@ -34,6 +34,7 @@ from avio.frontend.oracle import OracleFrontend
 from avio.frontend.refined import RefinedFrontend
 from avio.imu.preintegration import intervals_from_samples
 from avio.learning.bias_net import BiasNet
+from avio.learning.photometric import huber
 from avio.learning.refiner import PhotometricRefiner
 
 log = logging.getLogger(__name__)
@@ -210,9 +211,7 @@ class ReplayBuffer:
             return None
         i = self._pick(len(s))
         out = refiner(s.target[i], s.refined[i], s.feats[i], s.ok[i])
-        dist = (out - s.true[i]).norm(dim=-1)
-        d = self.huber_px
-        return torch.where(dist < d, 0.5 * dist**2 / d, dist - 0.5 * d).mean()
+        return huber((out - s.true[i]).norm(dim=-1), self.huber_px).mean()
 
     def bias_loss(self, bias_net: BiasNet) -> torch.Tensor | None:
         """Mean squared error of a minibatch's predicted biases, in prior sigmas."""

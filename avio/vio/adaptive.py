@@ -5,7 +5,10 @@ its ``measure`` in.
 
 One epoch = one tracked pass over the adaptation sequence with learning on (off in the gate's
 held-out frames), then, with the gate on, a frozen pass of the candidate that the gate keeps or
-rolls back. Epoch 0 is the pre-trained system tracked without learning (the "before"). After
+rolls back. Epoch 0 is the pre-trained system tracked without learning (the "before"). With
+the smoothing teacher on, the frozen pass before each learning epoch (epoch 0's, then each kept
+candidate's) is recorded and smoothed whole into the next epoch's teacher; with replay on, a
+buffer of pre-training clips is built once before epoch 0 (``replay_buffer``). After
 every epoch: a row per sequence in ``adapt_log.csv``, the adapted weights, the trajectory,
 TensorBoard scalars and ``checkpoint.pt`` (both predictors, their optimisers, the log, the
 gate's state), all written atomically, so ``resume`` continues after a crash or kill -9 losing
