@@ -80,10 +80,11 @@ def test_image_before_any_imu_waits_and_older_than_imu_is_dropped(room_4s: Path)
     source = AslFolderSource(room_4s)
     imu, t_img = source.imu, source.times_ns
     vio = _stream(room_4s)
-    early = int(imu.t_ns[0]) - 1  # older than every IMU sample: can never be propagated to
+    shift = vio.imu_shift_ns  # the centered hold's half period: the IMU times the stream keeps
+    early = int(imu.t_ns[0]) + shift - 1  # older than every IMU sample: never propagated to
     assert vio.add_image(early, source.read_image(0)) is None
     assert vio.add_image(int(t_img[1]), source.read_image(1)) is None and vio.queued == 2
-    upto = int(np.searchsorted(imu.t_ns, t_img[1])) + 1
+    upto = int(np.searchsorted(imu.t_ns + shift, t_img[1])) + 1
     released = vio.add_imu_batch(imu.t_ns[:upto], imu.gyro[:upto], imu.acc[:upto])
     assert [(r.frame_id, r.t_ns, r.status) for r in released] == [
         (0, int(t_img[1]), "not initialised yet")]

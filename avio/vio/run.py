@@ -96,7 +96,9 @@ def _stream_steps(seq: Sequence, stream: StreamingVio) -> FrameStep:
     def step(i: int) -> bool:
         nonlocal fed
         t_ns = int(seq.frame_times_ns[i])
-        upto = int(np.searchsorted(imu.t_ns, t_ns, side="left")) + 1
+        # the IMU up to the image's time on the IMU clock (the stream shifts it by the offset)
+        upto = int(np.searchsorted(imu.t_ns + stream.imu_shift_ns, t_ns + stream.time_offset_ns,
+                                   side="left")) + 1
         if upto > fed:
             stream.add_imu_batch(imu.t_ns[fed:upto], imu.gyro[fed:upto], imu.acc[fed:upto])
             fed = upto

@@ -10,7 +10,10 @@ interpolated ends by ``avio.data.imu_interp.imu_of_frame``, as ``Sequence.imu_fo
 it, so a stream and a Sequence of the same recording give the same trajectory. An image older
 than the first IMU sample can never be propagated to: it is dropped with a warning, as a
 Sequence drops frames outside the IMU's span. IMU gaps are not bridged (a Sequence bridges
-them on opening).
+them on opening). Two clock corrections of the config apply here, on arrival: every image time
+gains ``VioConfig.image_time_offset_s`` (the camera-IMU offset; the trajectory then carries IMU
+times), and with ``VioConfig.imu_centered_hold`` (the default) every IMU time loses half a
+sample period, so that the preintegration's forward hold becomes a midpoint rule.
 
 Return convention: every processed image gives one :class:`StreamResult`. ``add_image`` returns
 it, or None while the image waits for IMU (or was dropped); ``add_imu`` and ``add_imu_batch``
@@ -175,6 +178,11 @@ class StreamingVio:
             raise ArgumentError(f"the undistorted images are {cam.width}x{cam.height} but the "
                                 f"tracker expects {tracker.size[0]}x{tracker.size[1]}")
         self.tracker = tracker
+        # added to every image time: the camera-IMU offset (VioConfig.image_time_offset_s)
+        self.time_offset_ns = int(round(tracker.vcfg.image_time_offset_s * 1e9))
+        # added to every IMU time: minus half a sample period with VioConfig.imu_centered_hold
+        self.imu_shift_ns = (-int(round(0.5e9 / tracker.params.rate_hz))
+                             if tracker.vcfg.imu_centered_hold else 0)
         self.undistorter = undistorter
         self.on_result = on_result
         self.dropped = 0  # images older than the first IMU sample
@@ -231,13 +239,15 @@ class StreamingVio:
     def add_imu_batch(self, t_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray
                       ) -> list[StreamResult]:
         """IMU samples (N,), (N, 3), (N, 3) in time order; returns the results they released."""
+        if self.imu_shift_ns and np.issubdtype(np.asarray(t_ns).dtype, np.integer):
+            t_ns = np.asarray(t_ns, dtype=np.int64) + self.imu_shift_ns  # others: append refuses
         self._imu.append(t_ns, gyro, accel)
         return self._release()
 
     def add_image(self, t_ns: int, image: ImageInput) -> StreamResult | None:
         """A raw image (or its reader); its result, or None while it waits for IMU (see the
         module doc)."""
-        t_ns = int(t_ns)
+        t_ns = int(t_ns) + self.time_offset_ns
         if self._last_image_ns is not None and t_ns <= self._last_image_ns:
             raise TimestampError("<image>", f"image time {t_ns} ns is not after the previous "
                                             f"image's {self._last_image_ns} ns")

@@ -145,6 +145,24 @@ class VioConfig:
     # a geometric mean of 0.99 over eighteen synthetic rows (docs/speed.md, eighth round).
     skip_flow_frac: float = 0.03
     max_skipped_run: int = 2
+    # The IMU model against the sensor.yaml's (issue 41): factors on its white-noise densities
+    # (accelerometer and gyroscope) and on its bias random walks, as classic systems inflate
+    # them; and the gravity magnitude (None: ImuNoise's, 9.81). 1.0 / None: the file as it is.
+    imu_noise_scale: float = 1.0
+    imu_walk_scale: float = 1.0
+    gravity: float | None = None
+    # Camera-IMU time offset, seconds: an image stamped t_cam was taken at IMU time
+    # t_cam + image_time_offset_s (OpenVINS's t_imu = t_cam + t_d, here fixed). The stream
+    # shifts every image's time by it; the trajectory's times are then the IMU clock's.
+    image_time_offset_s: float = 0.0
+    # The preintegration holds sample k over [t_k, t_k+1) (forward zero-order hold), which lags
+    # the integrated motion by half a sample period (2.5 ms at 200 Hz). True: the stream
+    # (avio.vio.stream, every runner's entry) moves each IMU time back by half the period of
+    # ImuNoise.rate_hz, so that a sample is held over the step it is the middle of (a midpoint
+    # rule); image and trajectory times are unchanged. MH_01 real IMU, seeds 0-4: median SE(3)
+    # ATE 0.0061 m against 0.0067 m (every seed better); seven held-out synthetic rows, seeds
+    # 0-2: geometric mean of the median ratios 0.90 (issue 41). False: the forward hold.
+    imu_centered_hold: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -173,11 +191,32 @@ class VioConfig:
             raise ConfigError("init_max_window_s must be >= init_window_s")
         if not (self.skip_flow_frac >= 0 and self.max_skipped_run >= 0):
             raise ConfigError("skip_flow_frac and max_skipped_run must be >= 0")
+        for name in ("imu_noise_scale", "imu_walk_scale"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be finite and > 0, got {value}")
+        if self.gravity is not None and not (np.isfinite(self.gravity) and self.gravity > 0):
+            raise ConfigError(f"gravity must be finite and > 0 (or None), got {self.gravity}")
+        if not (np.isfinite(self.image_time_offset_s) and abs(self.image_time_offset_s) < 1.0):
+            raise ConfigError("image_time_offset_s must be finite and under 1 s in magnitude, "
+                              f"got {self.image_time_offset_s}")
 
     @property
     def solve_mode(self) -> str:
         """The backend's solve mode of ``imu_bias``."""
         return "learned" if self.imu_bias == "learned" else "random_walk"
+
+    def imu_noise(self, noise: ImuNoise) -> ImuNoise:
+        """``noise`` (the sensor.yaml's) with this config's scale factors and gravity applied;
+        ``noise`` itself when they are the defaults."""
+        if self.imu_noise_scale == 1.0 and self.imu_walk_scale == 1.0 and self.gravity is None:
+            return noise
+        w, r = self.imu_noise_scale, self.imu_walk_scale
+        return dataclasses.replace(
+            noise, acc_noise_density=noise.acc_noise_density * w,
+            gyro_noise_density=noise.gyro_noise_density * w,
+            acc_random_walk=noise.acc_random_walk * r, gyro_random_walk=noise.gyro_random_walk * r,
+            gravity=noise.gravity if self.gravity is None else self.gravity)
 
 
 @dataclass
@@ -203,7 +242,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.vcfg = config or VioConfig()
         super().__init__(frontend, intrinsics, T_bc, image_size, self.vcfg.tracking,
                          record_edges=record_edges, learning=learning)
-        self.params = imu_params
+        self.params = imu_params = self.vcfg.imu_noise(imu_params)
         self.imu_cfg = ImuConfig(
             noise=imu_params,
             bias_prior_sigma_acc=self.vcfg.bias_prior_sigma_acc,
