@@ -36,6 +36,7 @@ from avio.eval.adaptation import (
 from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.frontend.edges import PatchSet
 from avio.frontend.learned import LearnedFrontend
+from avio.frontend.replay_samples import refiner_samples
 from avio.geometry import se3
 from avio.geometry.projection import reproject
 from avio.learning.bias_net import BiasNet
@@ -53,7 +54,6 @@ from avio.learning.replay import (
     RefinerSamples,
     ReplayBuffer,
     bias_samples,
-    refiner_samples,
 )
 from avio.vio.adaptive import track_once
 from avio.vio.run import imu_params_of

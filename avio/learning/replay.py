@@ -5,8 +5,9 @@ pre-training clips, with their ground-truth losses, is stepped beside the self-s
 so that what pre-training taught keeps being taught. Two kinds of samples, one per learner:
 
 - refiner: edges of a frozen pass over a clip, each with the network's target, its
-  Lucas-Kanade refinement and features (what ``RefinedFrontend`` computes) and the exact target
-  from the clip's depth; the loss is the Huber distance of the refined target to the exact one.
+  Lucas-Kanade refinement and features (what ``RefinedFrontend`` computes; collected by
+  ``avio.frontend.replay_samples``) and the exact target from the clip's depth; the loss is the
+  Huber distance of the refined target to the exact one.
 - bias GRU: the raw IMU between consecutive frames with the ground-truth bias before and after;
   the loss is the prediction's error in units of the bias prior's sigmas.
 
@@ -29,9 +30,6 @@ from avio.data.default_sequence import cache_dir
 from avio.data.sequence import Sequence
 from avio.data.types import ImuSamples
 from avio.errors import ConfigError
-from avio.frontend.edges import EdgeSet, Frontend
-from avio.frontend.oracle import OracleFrontend
-from avio.frontend.refined import RefinedFrontend
 from avio.imu.preintegration import intervals_from_samples
 from avio.learning.bias_net import BiasNet
 from avio.learning.photometric import huber
@@ -112,57 +110,6 @@ class BiasSamples:
 
     def __len__(self) -> int:
         return int(self.acc.shape[0])
-
-
-class _Collecting(RefinedFrontend):
-    """A learned front end that tracks with the network's own targets and keeps, of every
-    call, the refiner's inputs and the exact target of each usable edge."""
-
-    def __init__(self, inner: Frontend, refiner: PhotometricRefiner, seq: Sequence,
-                 max_error_px: float) -> None:
-        super().__init__(inner, refiner)
-        self.oracle = OracleFrontend(seq)
-        self.max_error_px = max_error_px
-        self.parts: list[RefinerSamples] = []
-
-    def add_frame(self, frame_id: int, image: np.ndarray) -> None:
-        super().add_frame(frame_id, image)
-        self.oracle.add_frame(frame_id, image)
-
-    def remove_frame(self, frame_id: int) -> None:
-        super().remove_frame(frame_id)
-        self.oracle.remove_frame(frame_id)
-
-    def _targets(self, es: EdgeSet) -> torch.Tensor:
-        refined, feats, ok = self._lk(es)
-        true = self.oracle.predict(es.patches, es.edge_patch, es.edge_dst,
-                                   es.init_uv).target_uv.double()
-        target = es.target_uv.detach().double()
-        # an exact target far from the network's is an occlusion, not a lesson for the refiner
-        keep = torch.from_numpy(ok) & torch.isfinite(true).all(-1) & (
-            (true - target).abs().max(-1).values < self.max_error_px)
-        if bool(keep.any()):
-            self.parts.append(RefinerSamples(target[keep], torch.from_numpy(refined)[keep],
-                                             torch.from_numpy(feats).float()[keep],
-                                             torch.ones(int(keep.sum()), dtype=torch.bool),
-                                             true[keep]))
-        return es.target_uv
-
-
-def refiner_samples(seq: Sequence, track: object, refiner: PhotometricRefiner,
-                    max_error_px: float = 4.0) -> RefinerSamples:
-    """The refiner's replay edges of ``seq`` (with depth): ``track(wrap_frontend)`` runs one
-    frozen pass with the front end wrapped as given (``avio.vio.adaptive.track_once``)."""
-    box: list[_Collecting] = []
-
-    def wrap(fe: Frontend) -> Frontend:
-        box.append(_Collecting(fe, refiner, seq, max_error_px))
-        return box[-1]
-
-    track(wrap)
-    if not box or not box[0].parts:
-        raise ConfigError(f"{seq.path}: the replay pass gave no usable edge")
-    return RefinerSamples.cat(box[0].parts)
 
 
 def bias_samples(seq: Sequence) -> BiasSamples:

@@ -40,6 +40,7 @@ from avio.errors import AvioError, ConfigError, DataError
 from avio.frontend.edges import Frontend
 from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
 from avio.frontend.refined import RefinedFrontend
+from avio.frontend.replay_samples import refiner_samples
 from avio.io_utils import atomic_write_text
 from avio.learning.bias_net import BiasNet
 from avio.learning.checkpoint import (
@@ -66,7 +67,6 @@ from avio.learning.replay import (
     ReplayBuffer,
     bias_samples,
     ensure_replay_clips,
-    refiner_samples,
 )
 from avio.learning.teacher import SmoothingTeacher, WindowRecorder
 from avio.vio.keyframe_map import MapCollector
