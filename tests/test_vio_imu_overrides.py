@@ -25,7 +25,7 @@ NOISE = ImuNoise(acc_noise_density=2.0e-3, gyro_noise_density=1.7e-4, acc_random
 def test_default_imu_knobs_leave_the_noise_as_read() -> None:
     cfg = VioConfig()
     assert (cfg.imu_noise_scale, cfg.imu_walk_scale, cfg.gravity) == (1.0, 1.0, None)
-    assert cfg.image_time_offset_s == 0.0 and cfg.imu_centered_hold  # issue 41's default
+    assert cfg.image_time_offset_s == 0.0 and not cfg.imu_centered_hold  # opt-in for now
     assert cfg.imu_noise(NOISE) is NOISE
 
 

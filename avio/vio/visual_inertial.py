@@ -161,8 +161,10 @@ class VioConfig:
     # ImuNoise.rate_hz, so that a sample is held over the step it is the middle of (a midpoint
     # rule); image and trajectory times are unchanged. MH_01 real IMU, seeds 0-4: median SE(3)
     # ATE 0.0061 m against 0.0067 m (every seed better); seven held-out synthetic rows, seeds
-    # 0-2: geometric mean of the median ratios 0.90 (issue 41). False: the forward hold.
-    imu_centered_hold: bool = True
+    # 0-2: geometric mean of the median ratios 0.90 (docs/real_imu.md). Not yet the default:
+    # the V1_01 static excerpt drifts 2.1 cm with seed 0 (1.1 cm without; seeds 0-4 0.6-2.1 cm
+    # against 1.1-1.5 cm), over the 2 cm floor. False (default): the forward hold.
+    imu_centered_hold: bool = False
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
