@@ -92,13 +92,14 @@ def _stream_steps(seq: Sequence, stream: StreamingVio) -> FrameStep:
     sample at or after the frame, then the raw image, read only if the tracker needs it."""
     imu = seq.imu
     fed = 0
+    # the IMU times as the stream keeps them (the centered hold's shift), computed once
+    imu_t = imu.t_ns + stream.imu_shift_ns if stream.imu_shift_ns else imu.t_ns
 
     def step(i: int) -> bool:
         nonlocal fed
         t_ns = int(seq.frame_times_ns[i])
         # the IMU up to the image's time on the IMU clock (the stream shifts it by the offset)
-        upto = int(np.searchsorted(imu.t_ns + stream.imu_shift_ns, t_ns + stream.time_offset_ns,
-                                   side="left")) + 1
+        upto = int(np.searchsorted(imu_t, t_ns + stream.time_offset_ns, side="left")) + 1
         if upto > fed:
             stream.add_imu_batch(imu.t_ns[fed:upto], imu.gyro[fed:upto], imu.acc[fed:upto])
             fed = upto
