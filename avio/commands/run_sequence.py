@@ -175,7 +175,9 @@ def _save_learned(learner: object, frontend: object, bias_net: object, out: Path
     if gate is not None and not gate["keep"]:
         for name in ("refiner_adapted.safetensors", "frontend_adapted.safetensors",
                      "bias_adapted.safetensors"):
-            for stale in (out / name, out / f"{name}.json", out / (name[:-12] + ".json")):
+            # the weights, and their metadata as export_weights (.json) and module_file
+            # (.safetensors.json) name it
+            for stale in (out / name, (out / name).with_suffix(".json"), out / f"{name}.json"):
                 stale.unlink(missing_ok=True)
         return info
     refiner = getattr(frontend, "refiner", None)
@@ -210,17 +212,6 @@ def _viewer(args: argparse.Namespace, seq: object, collector: object):  # noqa: 
 
     return open_rerun(seq.camera, seq.T_bc, seq.image, collector, spawn=args.viewer,
                       save=args.rerun_save)
-
-
-def _listeners(*listeners: object):  # noqa: ANN202 - a FrameListener
-    """One frame listener calling each of ``listeners`` that is not None."""
-    live = [f for f in listeners if f is not None]
-
-    def on_frame(i: int, tracker: object) -> None:
-        for f in live:
-            f(i, tracker)
-
-    return on_frame
 
 
 def _write_map(collector: object, seq: object, est: object, out: Path, align: str,
@@ -260,7 +251,12 @@ def main(argv: list[str] | None = None) -> int:
     from avio.learning.bias_net import BiasNet
     from avio.threads import ThreadGovernor, set_threads
     from avio.vio.keyframe_map import MapCollector
-    from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
+    from avio.vio.run import (
+        combine_listeners,
+        make_frontend,
+        run_visual_inertial,
+        run_visual_odometry,
+    )
     from avio.vio.visual_odometry import VoConfig
 
     set_threads(args.threads)
@@ -292,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         collector = MapCollector()
         viewer = _viewer(args, seq, collector)
         governor = None if args.fixed_threads else ThreadGovernor(args.threads)
-        on_frame = _listeners(collector.on_frame, viewer.on_frame if viewer else None,
+        on_frame = combine_listeners(collector.on_frame, viewer.on_frame if viewer else None,
                               governor)
         if learner is not None and not args.no_gate:
             from avio.learning.gate import gated_switches

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -89,10 +89,14 @@ class RefinerSamples:
     def __len__(self) -> int:
         return int(self.target.shape[0])
 
+    def subset(self, index: np.ndarray | torch.Tensor) -> RefinerSamples:
+        """The samples at ``index``."""
+        return RefinerSamples(*(getattr(self, f.name)[index] for f in fields(self)))
+
     @staticmethod
     def cat(parts: list[RefinerSamples]) -> RefinerSamples:
-        return RefinerSamples(*(torch.cat([getattr(p, f) for p in parts]) for f in
-                                ("target", "refined", "feats", "ok", "true")))
+        return RefinerSamples(*(torch.cat([getattr(p, f.name) for p in parts])
+                                for f in fields(RefinerSamples)))
 
 
 @dataclass

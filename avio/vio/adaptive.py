@@ -72,6 +72,7 @@ from avio.learning.teacher import SmoothingTeacher, WindowRecorder
 from avio.vio.keyframe_map import MapCollector
 from avio.vio.run import (
     FrameListener,
+    combine_listeners,
     imu_params_of,
     run_visual_inertial,
     run_visual_odometry,
@@ -422,9 +423,7 @@ def replay_buffer(pred: Predictors, cfg: AdaptConfig, progress: bool = False
             if "visual" in cfg.modules and pred.refiner is not None:
                 r = refiner_samples(seq, lambda wrap, seq=seq: track_once(
                     seq, frozen, clip_cfg, False, None, wrap_frontend=wrap), pred.refiner)
-                keep = rng.permutation(len(r))[:REPLAY_EDGES_PER_CLIP]
-                edges.append(RefinerSamples(*(getattr(r, f)[keep] for f in
-                                              ("target", "refined", "feats", "ok", "true"))))
+                edges.append(r.subset(rng.permutation(len(r))[:REPLAY_EDGES_PER_CLIP]))
             if "imu" in cfg.modules:
                 intervals.append(bias_samples(seq))
     bias = None
@@ -439,19 +438,6 @@ def replay_buffer(pred: Predictors, cfg: AdaptConfig, progress: bool = False
              0 if buf.refiner is None else len(buf.refiner),
              0 if buf.bias is None else len(buf.bias), time.perf_counter() - t0)
     return buf
-
-
-def listeners(*fns: FrameListener | None) -> FrameListener | None:
-    """One frame listener calling each of ``fns`` that is not None (None if none is)."""
-    live = [f for f in fns if f is not None]
-    if not live:
-        return None
-
-    def each(i: int, tracker: object) -> None:
-        for f in live:
-            f(i, tracker)
-
-    return each
 
 
 def teacher_recorder(cfg: AdaptConfig) -> WindowRecorder | None:
@@ -483,7 +469,7 @@ def _gated_pass(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: b
     ``recorder`` when given)."""
     collector = MapCollector()
     result, metrics = track_once(seq, pred, cfg, bias_in_ba, None, progress=progress,
-                                 on_frame=listeners(collector.on_frame,
+                                 on_frame=combine_listeners(collector.on_frame,
                                                     recorder and recorder.on_frame),
                                  measure=measure)
     return result, metrics, gate_criterion(seq, result, collector, cfg)
@@ -583,12 +569,12 @@ def _epoch(epoch: int, data: Path, evals: list[str | Path], cfg: AdaptConfig, pr
                 switches = learning_switches(held_out(n, cfg.gate), cfg.modules)
             else:
                 learner.start(cfg.modules)
-            # each epoch its own patch choice: an epoch the gate rolled back is not replayed
-            # exactly the same
             # without the gate, the learning pass itself teaches the next epoch
             learn_rec = None if cfg.gate.enabled else recorder
+            # each epoch its own patch choice: an epoch the gate rolled back is not replayed
+            # exactly the same
             result, metrics = track_once(seq, pred, cfg, bias_in_ba, learner, progress=progress,
-                                         on_frame=listeners(kill_point(epoch), learn_rec
+                                         on_frame=combine_listeners(kill_point(epoch), learn_rec
                                                             and learn_rec.on_frame),
                                          switches=switches, seed=cfg.seed + epoch - 1,
                                          measure=measure)

@@ -24,6 +24,19 @@ from avio.vio.visual_odometry import VisualOdometry, VoConfig
 FrameListener = Callable[[int, VisualOdometry], None]
 
 
+def combine_listeners(*fns: FrameListener | None) -> FrameListener | None:
+    """One frame listener calling each of ``fns`` that is not None (None if none is)."""
+    live = [f for f in fns if f is not None]
+    if not live:
+        return None
+
+    def each(i: int, tracker: VisualOdometry) -> None:
+        for f in live:
+            f(i, tracker)
+
+    return each
+
+
 # tracks frame i of the sequence; False when its image was broken and the frame skipped
 FrameStep = Callable[[int], bool]
 
