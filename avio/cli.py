@@ -111,8 +111,8 @@ def sequence_kwargs(args: argparse.Namespace) -> dict[str, str | None]:
 def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: str,
                               tracking: bool = True) -> None:
     """``--weights``, ``--iterations`` and ``--input-size`` of the learned front end, the same in
-    every script that runs it; with ``tracking`` also ``--encoder-runtime`` and
-    ``--edge-reuse-px`` (what a tracking loop's speed depends on)."""
+    every script that runs it; with ``tracking`` also ``--encoder-runtime``, ``--edge-reuse-px``
+    and ``--precision`` (what a tracking loop's speed depends on)."""
     parser.add_argument("--weights", default=None,
                         help="learned: front-end safetensors (default: the shipped ones)")
     parser.add_argument("--iterations", type=int, default=1, help=iterations_help)
@@ -128,6 +128,9 @@ def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: 
                         help="learned: keep an edge's correlation while its start moves at most "
                              "this many pixels (default: 2 with --mode vio, 0 with --mode vo; 0 "
                              "recomputes every edge each frame)")
+    parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                        help="learned: the per-edge networks' float type (default %(default)s: "
+                             "bfloat16 where the CPU computes it natively, else float32)")
 
 
 def add_tracking_args(parser: argparse.ArgumentParser) -> None:

@@ -97,10 +97,13 @@ def test_oracle_needs_depth(mh01: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "bound_m"), [("learned", 0.03), ("klt", 0.05)])
 def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -> None:
-    """Measured 0.014 m (learned, shipped weights) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path."""
+    """Measured 0.012 m (learned, shipped weights, the visual-only defaults: no edge reuse;
+    float32 and bfloat16 alike) and 0.023 m (KLT) Sim(3) ATE, 0.78 m path. (With the VIO
+    front-end defaults, which this test used by mistake before, seed 0 gave 0.028 m.)"""
     torch.set_num_threads(1)
     with open_sequence(room) as seq:
-        result = run_visual_odometry(seq, make_frontend(name), VoConfig(), progress=False)
+        result = run_visual_odometry(seq, make_frontend(name, mode="vo"), VoConfig(),
+                                     progress=False)
         ev = evaluate_run(result, seq)
     assert np.isfinite(result["p_wb"]).all()
     assert ev["ate_sim3"]["rmse"] < bound_m, ev["ate_sim3"]

@@ -49,6 +49,7 @@ class OdometryEvalConfig:
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
     encoder_runtime: Literal["onnx", "torch"] = "onnx"  # learned: what runs the encoder
     edge_reuse_px: float | None = None  # learned: None = the mode's default (vio 2 px, vo 0)
+    precision: Literal["auto", "fp32", "bf16"] = "auto"  # learned: per-edge networks' float type
     skip_flow_frac: float | None = None  # vio: None = VioConfig's default (frames left out)
     start: int = 0  # first frame of every sequence
     max_frames: int | None = None
@@ -73,6 +74,7 @@ _KEYS = {
     "backend": "backend", "imu_bias": "imu_bias", "weights": "weights",
     "iterations": "iterations", "input_size": "input_size", "start": "start",
     "encoder_runtime": "encoder_runtime", "edge_reuse_px": "edge_reuse_px",
+    "precision": "precision",
     "skip_flow_frac": "skip_flow_frac",
     "max_frames": "max_frames", "out": "out", "json": "json", "threads": "threads",
     "patches": "tracking.patches_per_frame", "updates": "tracking.updates",
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                                input_size=cfg.input_size if learned else None,
                                encoder_runtime=cfg.encoder_runtime,
                                edge_reuse_px=cfg.edge_reuse_px if learned else None,
-                               mode=cfg.mode)
+                               mode=cfg.mode, precision=cfg.precision)
             if cfg.mode == "vio":
                 skip = {} if cfg.skip_flow_frac is None else {"skip_flow_frac": cfg.skip_flow_frac}
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),

@@ -263,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     config = build_config(args)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
-                             edge_reuse_px=args.edge_reuse_px, mode=args.mode)
+                             edge_reuse_px=args.edge_reuse_px, mode=args.mode,
+                             precision=args.precision)
     bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
     learner, switches, before = None, None, None
     if args.learn:
@@ -324,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             "network_input_size": getattr(frontend, "input_size", None),
             "encoder_runtime": getattr(frontend, "encoder_runtime", None),
             "edge_reuse_px": getattr(frontend, "edge_reuse_px", None),
+            "precision": getattr(frontend, "precision", None),
             "edges_reused_frac": _reused_fraction(frontend),
             "tracking": {"frames": result["frames"], "timing": result["timing"],
                          "trajectory": str(traj_path)},

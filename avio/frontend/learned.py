@@ -20,6 +20,7 @@ import torch
 from avio.errors import ArgumentError, ConfigError
 from avio.frontend.edges import EdgeSet, PatchSet
 from avio.frontend.onnx_encoder import OnnxEncoder
+from avio.frontend.precision import LowPrecisionCopy, resolve_precision
 from avio.learning.checkpoint import default_weights_path, load_frontend
 from avio.learning.encoder import STRIDE, normalize_image
 from avio.learning.frontend_net import FrameFeatures, FrontendNet
@@ -131,6 +132,17 @@ class EdgeCache:
             self.valid[slot] = False
 
 
+# bfloat16 calls run with their edge count rounded up to a multiple of this: oneDNN caches a
+# primitive per matrix shape (~0.5 MB each), and a window's edge count changes every call, so
+# unpadded calls grew the process by ~500 MB over MH_01 (docs/speed.md)
+LOW_PRECISION_BUCKET = 256
+
+
+def _bucket_pad(n: int) -> int:
+    """Rows to add to ``n`` for the next multiple of LOW_PRECISION_BUCKET."""
+    return (-n) % LOW_PRECISION_BUCKET
+
+
 class LearnedFrontend:
     """Wraps :class:`FrontendNet` with per-frame feature caching and pixel-scale conversion."""
 
@@ -144,7 +156,7 @@ class LearnedFrontend:
                  image_size: tuple[int, int] | None = None, iterations: int = 1,
                  max_input_size: tuple[int, int] | None = None,
                  encoder_runtime: str = "onnx",
-                 edge_reuse_px: float = DEFAULT_EDGE_REUSE_PX) -> None:
+                 edge_reuse_px: float = DEFAULT_EDGE_REUSE_PX, precision: str = "fp32") -> None:
         if encoder_runtime not in ENCODER_RUNTIMES:
             raise ConfigError(f"encoder runtime {encoder_runtime!r}; choose from "
                               f"{list(ENCODER_RUNTIMES)}")
@@ -158,6 +170,9 @@ class LearnedFrontend:
         self.edge_reuse_px = float(edge_reuse_px)
         self.edge_cache = EdgeCache()
         self._onnx: OnnxEncoder | None = None
+        # "bf16": the frozen prediction's per-edge networks in bfloat16 (avio.frontend.precision)
+        self.precision = resolve_precision(precision)
+        self._low = LowPrecisionCopy(lambda: self.net.update) if self.precision == "bf16" else None
         cfg = self.net.config
         self.max_input_size = tuple(max_input_size or (cfg.input_width, cfg.input_height))
         if min(self.max_input_size) < 4 * STRIDE:
@@ -302,16 +317,47 @@ class LearnedFrontend:
         x = xs.index_select(0, flat)
         start = torch.where(hit[:, None], old, coords)
         if miss.numel():
-            x.index_copy_(0, miss, net.embed_edges(feats, gmap, ctx, edge_patch[miss],
-                                                   dst[miss], coords[miss]))
+            x.index_copy_(0, miss, self._embed(feats, gmap, ctx, edge_patch[miss], dst[miss],
+                                               coords[miss]))
             m = flat.index_select(0, miss)
             starts.index_copy_(0, m, coords.index_select(0, miss))
             xs.index_copy_(0, m, x.index_select(0, miss))
             cache.valid.view(-1)[m] = True
         cache.hits += int(hit.sum())
         cache.edges += int(hit.numel())
-        delta, conf = net.refine_edges(x, pf, edge_patch, dst, rank)
+        delta, conf = self._refine(x, pf, edge_patch, dst, rank)
         return start + delta, conf
+
+    def _embed(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
+               edge_patch: torch.Tensor, dst: torch.Tensor, coords: torch.Tensor
+               ) -> torch.Tensor:
+        """``FrontendNet.embed_edges`` (no gradient), in the front end's precision; float32
+        out."""
+        if self._low is None:
+            return self.net.embed_edges(feats, gmap, ctx, edge_patch, dst, coords)
+        corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, coords)
+        n, pad = corr.shape[0], _bucket_pad(corr.shape[0])
+        dtype = self._low.dtype
+        corr = torch.cat([corr.to(dtype), corr.new_zeros((pad, corr.shape[1]), dtype=dtype)])
+        c = ctx[edge_patch]
+        c = torch.cat([c.to(dtype), c.new_zeros((pad, c.shape[1]), dtype=dtype)])
+        return self._low.get().embed(corr, c)[:n].float()
+
+    def _refine(self, x: torch.Tensor, pf: torch.Tensor, edge_patch: torch.Tensor,
+                dst: torch.Tensor, rank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``FrontendNet.refine_edges`` (no gradient), in the front end's precision; float32
+        out."""
+        if self._low is None:
+            return self.net.refine_edges(x, pf, edge_patch, dst, rank)
+        src, dst_rank = self.net.edge_frames(pf, edge_patch, dst, rank)
+        n, pad = x.shape[0], _bucket_pad(x.shape[0])
+        if pad:  # padding edges: one patch of their own, one frame pair, no neighbours
+            fill = lambda t, v: torch.cat([t, t.new_full((pad,), v)])  # noqa: E731
+            x = torch.cat([x, x.new_zeros((pad, x.shape[1]))])
+            edge_patch = fill(edge_patch, int(edge_patch.max()) + 1)
+            src, dst_rank = fill(src, int(src.max()) + 1), fill(dst_rank, int(dst_rank.max()) + 3)
+        delta, conf = self._low.get().refine(x.to(self._low.dtype), edge_patch, src, dst_rank)
+        return delta[:n].float(), conf[:n].float()
 
     def _slots(self, patches: PatchSet, edge_dst: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -343,8 +389,13 @@ class LearnedFrontend:
                                                      dst, coords, rank, s)
             else:
                 for _ in range(iters):
-                    delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst,
-                                                   coords, rank)
+                    if self._low is None:  # through net.predict: what distillation hooks
+                        delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst,
+                                                       coords, rank)
+                    else:
+                        delta, conf = self._refine(
+                            self._embed(feats, gmap, ctx, edge_patch, dst, coords), pf,
+                            edge_patch, dst, rank)
                     coords = coords + delta
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
         return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv.dtype),
