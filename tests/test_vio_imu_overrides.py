@@ -22,11 +22,17 @@ NOISE = ImuNoise(acc_noise_density=2.0e-3, gyro_noise_density=1.7e-4, acc_random
                  gyro_random_walk=1.9e-5)
 
 
-def test_default_imu_knobs_leave_the_noise_as_read() -> None:
+def test_default_imu_knobs_double_the_white_noise_and_hold_samples_centered() -> None:
     cfg = VioConfig()
-    assert (cfg.imu_noise_scale, cfg.imu_walk_scale, cfg.gravity) == (1.0, 1.0, None)
-    assert cfg.image_time_offset_s == 0.0 and not cfg.imu_centered_hold  # opt-in for now
-    assert cfg.imu_noise(NOISE) is NOISE
+    assert (cfg.imu_noise_scale, cfg.imu_walk_scale, cfg.gravity) == (2.0, 1.0, None)
+    assert cfg.image_time_offset_s == 0.0 and cfg.imu_centered_hold
+    noise = cfg.imu_noise(NOISE)
+    assert noise.acc_noise_density == 2 * NOISE.acc_noise_density
+    assert noise.gyro_noise_density == 2 * NOISE.gyro_noise_density
+    assert (noise.acc_random_walk, noise.gyro_random_walk) == (NOISE.acc_random_walk,
+                                                               NOISE.gyro_random_walk)
+    plain = VioConfig(imu_noise_scale=1.0)
+    assert plain.imu_noise(NOISE) is NOISE  # 1.0: the file's noise as it is
 
 
 def test_noise_scales_and_gravity_reach_the_gtsam_params() -> None:

@@ -15,6 +15,7 @@ from avio.frontend.oracle import OracleFrontend
 from avio.geometry.projection import MIN_DEPTH
 from avio.vio.keyframe_map import MapCollector, MapConfig
 from avio.vio.run import run_visual_inertial
+from avio.vio.visual_inertial import VioConfig
 
 
 def test_ply_round_trip_keeps_count_points_and_grey(tmp_path: Path) -> None:
@@ -48,10 +49,14 @@ def test_ply_reads_ascii_and_refuses_other_layouts(tmp_path: Path) -> None:
 
 
 def test_map_of_a_rendered_run_lies_on_the_true_surface(room_4s: Path) -> None:
+    """Exact matches and the rendered IMU, whose noise is exactly the sensor.yaml's: the IMU
+    model is taken as read (``imu_noise_scale`` 1). The default doubles the white noise for real
+    IMUs; here that under-weights the IMU and the map's median depth error goes from 2.75 % to
+    4.0 % (scale 1.004 against 0.999)."""
     collector = MapCollector()
     with open_sequence(room_4s) as seq:
-        result = run_visual_inertial(seq, OracleFrontend(seq), progress=False,
-                                     on_frame=collector.on_frame)
+        result = run_visual_inertial(seq, OracleFrontend(seq), VioConfig(imu_noise_scale=1.0),
+                                     progress=False, on_frame=collector.on_frame)
         retired = collector.n_points
         collector.finish()
         points = collector.points(lambda t_ns: seq.image(int(seq.frame_times_ns.searchsorted(

@@ -240,15 +240,17 @@ def test_imu_buffer_merges_raw_intervals_once() -> None:
 @pytest.mark.realdata
 def test_real_static_excerpt_initialises_statically_and_stays_put() -> None:
     """V1_01 standing still (real images, real ADIS16448): static initialisation, zero-velocity
-    priors, and the position moves less than 2 cm over the 4.7 s (measured 1.1 cm; at rest
-    every other frame after initialisation is skipped as barely moved, 1.9 cm tracking every
-    frame, 2.6 cm when two skips in a row were allowed at rest too)."""
+    priors, and the position moves less than 2 cm over the 4.7 s (measured 1.5 cm with the
+    centered IMU hold and white noise x2, seeds 0-4 1.1-1.8 cm; 1.1 cm with the forward hold and
+    the noise as read, 2.1 cm with the centered hold alone; at rest every other frame after
+    initialisation is skipped as barely moved, 1.9 cm tracking every frame with the old IMU
+    model, 2.6 cm when two skips in a row were allowed at rest too)."""
     with open_sequence(require(EUROC_V101_STATIC)) as seq:
         result = run_visual_inertial(seq, make_frontend("learned"), VioConfig(), progress=False)
     assert result["init"]["kind"] == "static"
     assert result["reinitialisations"] == []
-    # most tracked frames after initialisation are held by a zero-velocity prior (measured 31
-    # of 35; tracking every frame, 55 of 74)
+    # most tracked frames after initialisation are held by a zero-velocity prior (measured 33
+    # of 36; tracking every frame, 55 of 74 with the old IMU model)
     tracked = result["frames"] - (result["init"]["frame"] + 1) - result["skipped_frames"]
     assert result["zero_velocity_frames"] > 0.6 * tracked > 10
     p = result["p_wb"]

@@ -148,7 +148,11 @@ class VioConfig:
     # The IMU model against the sensor.yaml's (issue 41): factors on its white-noise densities
     # (accelerometer and gyroscope) and on its bias random walks, as classic systems inflate
     # them; and the gravity magnitude (None: ImuNoise's, 9.81). 1.0 / None: the file as it is.
-    imu_noise_scale: float = 1.0
+    # White noise x2 by default (a MAV's vibration is not in a datasheet density): with the
+    # centered hold below, MH_01's real IMU 6.1 -> 5.4 mm (five seeds, every seed better or
+    # equal), the held-out synthetic rows 0.91 of the forward-hold baseline (docs/real_imu.md);
+    # x5 diverges on two MH_01 seeds.
+    imu_noise_scale: float = 2.0
     imu_walk_scale: float = 1.0
     gravity: float | None = None
     # Camera-IMU time offset, seconds: an image stamped t_cam was taken at IMU time
@@ -161,10 +165,10 @@ class VioConfig:
     # ImuNoise.rate_hz, so that a sample is held over the step it is the middle of (a midpoint
     # rule); image and trajectory times are unchanged. MH_01 real IMU, seeds 0-4: median SE(3)
     # ATE 0.0061 m against 0.0067 m (every seed better); seven held-out synthetic rows, seeds
-    # 0-2: geometric mean of the median ratios 0.90 (docs/real_imu.md). Not yet the default:
-    # the V1_01 static excerpt drifts 2.1 cm with seed 0 (1.1 cm without; seeds 0-4 0.6-2.1 cm
-    # against 1.1-1.5 cm), over the 2 cm floor. False (default): the forward hold.
-    imu_centered_hold: bool = False
+    # 0-2: geometric mean of the median ratios 0.90 (docs/real_imu.md). Alone it let the V1_01
+    # static excerpt drift 2.1 cm on seed 0 (floor 2 cm); with the white noise x2 above the
+    # drift is 1.1-1.8 cm over seeds 0-4 (forward hold: 1.0-1.35 cm). False: the forward hold.
+    imu_centered_hold: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -210,7 +214,7 @@ class VioConfig:
 
     def imu_noise(self, noise: ImuNoise) -> ImuNoise:
         """``noise`` (the sensor.yaml's) with this config's scale factors and gravity applied;
-        ``noise`` itself when they are the defaults."""
+        ``noise`` itself when they are all 1 / None."""
         if self.imu_noise_scale == 1.0 and self.imu_walk_scale == 1.0 and self.gravity is None:
             return noise
         w, r = self.imu_noise_scale, self.imu_walk_scale

@@ -49,4 +49,5 @@ bias_input: window_mean
 bias_chain: true
 skip_flow_frac: 0.03
 max_skipped_run: 2
-imu_centered_hold: false
+imu_noise_scale: 2.0
+imu_centered_hold: true
