@@ -27,7 +27,6 @@ def test_native_bf16_is_read_from_the_cpu_flags(extra: str, native: bool) -> Non
 def test_precision_choice() -> None:
     assert resolve_precision("fp32") == "fp32" and resolve_precision("bf16") == "bf16"
     assert resolve_precision("auto") == ("bf16" if cpu_has_native_bf16() else "fp32")
-    assert resolve_precision("auto", device="cuda") == "fp32"
     with pytest.raises(ConfigError, match="precision 'fp16'"):
         resolve_precision("fp16")
     with pytest.raises(ConfigError, match="precision"):

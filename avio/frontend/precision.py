@@ -38,14 +38,14 @@ def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
     return False
 
 
-def resolve_precision(precision: str, device: str = "cpu") -> str:
+def resolve_precision(precision: str) -> str:
     """``fp32`` or ``bf16`` for a requested ``precision`` (``auto``: bf16 where the CPU has
-    it natively, fp32 elsewhere and on other devices)."""
+    it natively, else fp32)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision {precision!r}; choose from {list(PRECISIONS)}")
     if precision != "auto":
         return precision
-    return "bf16" if device == "cpu" and cpu_has_native_bf16() else "fp32"
+    return "bf16" if cpu_has_native_bf16() else "fp32"
 
 
 class LowPrecisionCopy:
