@@ -14,7 +14,7 @@ from avio.errors import ConfigError
 from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.geometry.so3_np import so3_exp, so3_log
 from avio.imu.propagation import propagate
-from avio.vio.alignment import align_visual_inertial
+from avio.vio.alignment import align_visual_inertial, spaced_frames
 
 G = 9.81
 PARAMS = ImuNoise(acc_noise_density=2e-3, gyro_noise_density=1.7e-4, acc_random_walk=3e-3,
@@ -55,12 +55,15 @@ def _trajectory(seed: int, moving: bool = True, rotating: bool = True) -> Smooth
 
 def _make_case(seed: int = 0, n_frames: int = 15, acc_noise: float = 0.0, gyro_noise: float = 0.0,
                bias_acc: np.ndarray | None = None, vis_scale: float = VIS_SCALE,
-               moving: bool = True, rotating: bool = True, vis_noise_m: float = 0.0) -> dict:
+               moving: bool = True, rotating: bool = True, vis_noise_m: float = 0.0,
+               every_frame: bool = False) -> dict:
     """Ground truth, 200 Hz IMU (midpoint values, zero-order hold exact to 2nd order), visual
     poses = truth under an arbitrary similarity with ``vis_scale`` on the camera centres."""
     rng = np.random.default_rng(seed + 1000)
     tr = _trajectory(seed, moving, rotating)
     gaps = rng.integers(1, 4, n_frames - 1) * FRAME_STEP  # 0.05-0.15 s between keyframes
+    if every_frame:
+        gaps[:] = FRAME_STEP
     k_frames = 20 + np.r_[0, np.cumsum(gaps)]
     n_imu = k_frames[-1] + 20
     t_imu_ns = np.arange(n_imu, dtype=np.int64) * IMU_DT_NS
@@ -175,6 +178,44 @@ def test_with_visual_noise() -> None:
     assert res.ok, res.reason
     e = _errors(case, res)
     assert e["scale"] < 0.02 and e["gravity_deg"] < 0.5 and e["bias"] < 0.1, e
+
+
+def _subset(case: dict, keep: list[int]) -> dict:
+    """The case on the frames ``keep`` (increasing), the IMU merged across the ones left out."""
+    out = {k: v[keep] for k, v in case.items() if k not in ("imu", "Q")}
+    imu = []
+    for a, b in zip(keep[:-1], keep[1:], strict=True):
+        parts = case["imu"][a:b]
+        imu.append(ImuSamples(np.concatenate([parts[0].t_ns, *(q.t_ns[1:] for q in parts[1:])]),
+                              np.concatenate([parts[0].gyro, *(q.gyro[1:] for q in parts[1:])]),
+                              np.concatenate([parts[0].acc, *(q.acc[1:] for q in parts[1:])])))
+    return {**out, "imu": imu, "Q": case["Q"]}
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_spaced_frames_remove_the_scale_bias_of_noisy_bootstraps(seed: int) -> None:
+    """3 mm of camera-centre noise on every frame of a 2-s, 20 Hz bootstrap: the scale
+    multiplies the noisy 50 ms displacements and comes out far too small (0.29x / 0.45x
+    measured); on frames 0.25 s apart (``spaced_frames``, what the VIO aligns on) it is within
+    1 % (0.996 / 0.992)."""
+    case = _make_case(seed, n_frames=41, vis_noise_m=3e-3, every_frame=True,
+                      acc_noise=PARAMS.acc_noise_density, gyro_noise=PARAMS.gyro_noise_density)
+    every = _align(case, max_scale_rel_std=1.0)
+    times = {i: int(t) for i, t in enumerate(case["t_ns"])}
+    keep = spaced_frames(list(range(len(case["t_ns"]))), times, 0.25)
+    assert keep[-1] == len(case["t_ns"]) - 1 and np.all(np.diff(case["t_ns"][keep]) >= 2.45e8)
+    spaced = _align(_subset(case, keep), max_scale_rel_std=1.0)
+    assert spaced.ok, spaced.reason
+    assert abs(spaced.scale * VIS_SCALE - 1) < 0.05
+    assert every.scale * VIS_SCALE < 0.8
+
+
+def test_spaced_frames() -> None:
+    t = {f: f * 50_000_000 + (1000 if f % 2 else 0) for f in range(12)}
+    assert spaced_frames(list(range(12)), t, 0.25) == [1, 6, 11]
+    assert spaced_frames(list(range(12)), t, 0.0) == list(range(12))
+    assert spaced_frames([3], t, 0.25) == [3]
+    assert spaced_frames([], t, 0.25) == []
 
 
 def test_accel_bias_prior_is_used() -> None:

@@ -73,6 +73,18 @@ class AlignmentResult:
         return np.asarray(inv_depth, dtype=np.float64) / self.scale
 
 
+def spaced_frames(ids: list[int], t_ns: dict[int, int], spacing_s: float) -> list[int]:
+    """The frames of ``ids`` (increasing) at least ``spacing_s`` apart, picked from the newest
+    back (the newest is always kept; 5 ms of slack for stamp jitter). 0: all of them."""
+    if spacing_s <= 0 or not ids:
+        return list(ids)
+    out = [ids[-1]]
+    for f in reversed(ids[:-1]):
+        if (t_ns[out[-1]] - t_ns[f]) * 1e-9 >= spacing_s - 0.005:
+            out.append(f)
+    return out[::-1]
+
+
 def _preintegrate(imu: list[ImuSamples], ba: np.ndarray, bg: np.ndarray, params: ImuNoise
                   ) -> tuple[np.ndarray, ...]:
     """(T, dR, dp, dv, right-perturbation Jacobian of dR in bg) of every interval, numpy."""

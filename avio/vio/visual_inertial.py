@@ -47,7 +47,7 @@ from avio.frontend.edges import Frontend
 from avio.geometry.projection import reproject
 from avio.imu.propagation import propagate
 from avio.learning.bias_net import BiasNet
-from avio.vio.alignment import AlignmentResult, align_visual_inertial
+from avio.vio.alignment import AlignmentResult, align_visual_inertial, spaced_frames
 from avio.vio.imu_buffer import ImuBuffer, padded_intervals
 from avio.vio.init_smoothing import smooth_before_anchor
 from avio.vio.patch_graph import Edges
@@ -92,6 +92,12 @@ class VioConfig:
     init_max_gravity_error: float = 0.1  # relative |g| error of the unconstrained solve
     init_max_residual: float = 0.1  # m/s, RMS of the alignment's velocity equations
     init_max_scale_std: float = 0.2  # relative std of the aligned scale (VIBA refines it)
+    # The alignment takes bootstrap frames at least this far apart (the newest always), the
+    # IMU preintegrated across the frames between. Scale multiplies the visual displacements,
+    # which carry the bootstrap's noise: over 50 ms steps that noise biases the least-squares
+    # scale towards zero (ground-truth poses with 3 mm of noise, a 3-s moving start: 0.13x the
+    # true scale every frame, 0.97-1.01x at 0.2-0.3 s; docs/real_imu.md). 0: every frame.
+    init_align_spacing_s: float = 0.25
     # After a dynamic initialisation, the frames that already left the window are smoothed
     # once with the IMU, anchored at the oldest keyframe's solved state (vio.init_smoothing);
     # False keeps the bootstrap's aligned poses for them.
@@ -195,6 +201,9 @@ class VioConfig:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.init_max_window_s < self.init_window_s:
             raise ConfigError("init_max_window_s must be >= init_window_s")
+        if not self.init_align_spacing_s >= 0:
+            raise ConfigError(f"init_align_spacing_s must be >= 0, got "
+                              f"{self.init_align_spacing_s}")
         if not (self.skip_flow_frac >= 0 and self.max_skipped_run >= 0):
             raise ConfigError("skip_flow_frac and max_skipped_run must be >= 0")
         for name in ("imu_noise_scale", "imu_walk_scale"):
@@ -732,8 +741,10 @@ class VisualInertialOdometry(VisualOdometry):
         times = {**self.history.t_ns, **dict(zip(self.graph.frame_ids, self.graph.t_ns,
                                                   strict=True))}
         lo = max(self._vo_start[1], t_ns - int(cfg.init_max_window_s * 1e9))
-        ids = sorted(f for f, tt in times.items()
-                     if tt >= lo and f >= self._vo_start[0] and f not in self._guessed)
+        ids = spaced_frames(sorted(f for f, tt in times.items()
+                                   if tt >= lo and f >= self._vo_start[0]
+                                   and f not in self._guessed),
+                            times, cfg.init_align_spacing_s)
         poses = [self.history.resolve(f, window) for f in ids]
         R_vis = torch.stack([q[0] for q in poses]).numpy()
         p_vis = torch.stack([q[1] for q in poses]).numpy()

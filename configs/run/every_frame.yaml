@@ -32,6 +32,7 @@ init_min_scale: 0.001
 init_max_gravity_error: 0.1
 init_max_residual: 0.1
 init_max_scale_std: 0.2
+init_align_spacing_s: 0.25
 static_window_s: 1.0
 still_window_s: 0.5
 still_flow_px: 1.0
