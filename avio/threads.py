@@ -45,8 +45,8 @@ class ThreadGovernor:
     between 1 and ``max_threads``. Two threads on two cores beside a busy process ran MH_01 at
     13 frames/s, one thread at 26 (docs/speed.md, tenth round). Inert where ``/proc`` is not."""
 
-    def __init__(self, max_threads: int, every: int = 20) -> None:
-        self.max_threads, self.every = int(max_threads), int(every)
+    def __init__(self, max_threads: int, every: int = 20, first: int = 5) -> None:
+        self.max_threads, self.every, self.first = int(max_threads), int(every), int(first)
         self.cores = os.cpu_count() or 1
         self.changes: list[tuple[int, int]] = []  # (call, threads) where the count changed
         self._calls = 0
@@ -56,9 +56,11 @@ class ThreadGovernor:
             self._last = None
 
     def __call__(self, *_: object) -> None:
-        """One step (a tracked frame); re-decides the thread count every ``every`` steps."""
+        """One step (a tracked frame); re-decides the thread count after ``first`` steps (a
+        process already busy beside the start costs 20 frames at half speed otherwise), then
+        every ``every`` steps."""
         self._calls += 1
-        if self._last is None or self._calls % self.every:
+        if self._last is None or (self._calls % self.every and self._calls != self.first):
             return
         t0, busy0, own0 = self._last
         now, busy, own = time.monotonic(), *_cpu_jiffies()

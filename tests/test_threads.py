@@ -39,7 +39,7 @@ def test_governor_follows_the_cores_other_processes_leave(monkeypatch: pytest.Mo
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        gov = ThreadGovernor(max_threads=2, every=3)
+        gov = ThreadGovernor(max_threads=2, every=3, first=0)
 
         def second(own_cores: float, other_cores: float) -> None:  # one second of use
             clock["t"] += 1.0
@@ -52,6 +52,12 @@ def test_governor_follows_the_cores_other_processes_leave(monkeypatch: pytest.Mo
                 gov()
             assert torch.get_num_threads() == want, (other, gov.changes)
         assert gov.changes == [(6, 1), (12, 2)]  # only when the count changed
+        early = ThreadGovernor(max_threads=2, every=20, first=2)  # a busy start: call 2 decides
+        second(1.0, 1.0)
+        early()
+        assert torch.get_num_threads() == 2
+        early()
+        assert torch.get_num_threads() == 1 and early.changes == [(2, 1)]
         solo = ThreadGovernor(max_threads=1, every=1)
         second(1.0, 0.0)
         solo()
