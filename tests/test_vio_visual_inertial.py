@@ -63,6 +63,20 @@ def test_moving_start_initialises_dynamically(room: Path) -> None:
 
 
 @pytest.mark.slow
+def test_moving_start_initialises_with_the_learned_front_end(room: Path) -> None:
+    """The learned bootstrap is noisier than exact matches. Aligned on every 50 ms frame
+    (``init_align_spacing_s: 0``), its scale came out far too small and the 4 s from frame 40
+    never initialised (patch seeds 0 and 1); on frames 0.25 s apart (the default) it
+    initialises by 1.75 s (measured SE(3) 0.054 / 0.033 m, Sim(3) scale error 7.0 / 4.3 %)."""
+    with open_sequence(room, start=40) as seq:
+        result = run_visual_inertial(seq, make_frontend("learned"), VioConfig(), progress=False)
+        ev = evaluate_run(result, seq)
+    assert result["init"]["kind"] == "dynamic" and result["init"]["t_s"] <= 2.5
+    assert result["reinitialisations"] == []
+    assert ev["ate_se3"]["rmse"] < 0.1 and abs(ev["ate_sim3"]["scale"] - 1) < 0.15, ev
+
+
+@pytest.mark.slow
 def test_standing_still_does_not_drift(room: Path) -> None:
     result, _ = _run(room, stop=34)  # at rest the whole time
     p = result["p_wb"]
