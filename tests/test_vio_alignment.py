@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from functools import reduce
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from avio.data.types import ImuNoise, ImuSamples
 from avio.errors import ConfigError
 from avio.eval.synthetic_windows import SmoothTrajectory
 from avio.geometry.so3_np import so3_exp, so3_log
+from avio.imu.preintegration import merge_samples
 from avio.imu.propagation import propagate
 from avio.vio.alignment import align_visual_inertial, spaced_frames
 
@@ -183,12 +185,8 @@ def test_with_visual_noise() -> None:
 def _subset(case: dict, keep: list[int]) -> dict:
     """The case on the frames ``keep`` (increasing), the IMU merged across the ones left out."""
     out = {k: v[keep] for k, v in case.items() if k not in ("imu", "Q")}
-    imu = []
-    for a, b in zip(keep[:-1], keep[1:], strict=True):
-        parts = case["imu"][a:b]
-        imu.append(ImuSamples(np.concatenate([parts[0].t_ns, *(q.t_ns[1:] for q in parts[1:])]),
-                              np.concatenate([parts[0].gyro, *(q.gyro[1:] for q in parts[1:])]),
-                              np.concatenate([parts[0].acc, *(q.acc[1:] for q in parts[1:])])))
+    imu = [reduce(merge_samples, case["imu"][a:b]) for a, b in zip(keep[:-1], keep[1:],
+                                                                    strict=True)]
     return {**out, "imu": imu, "Q": case["Q"]}
 
 

@@ -96,7 +96,7 @@ class VioConfig:
     # IMU preintegrated across the frames between. Scale multiplies the visual displacements,
     # which carry the bootstrap's noise: over 50 ms steps that noise biases the least-squares
     # scale towards zero (ground-truth poses with 3 mm of noise, a 3-s moving start: 0.13x the
-    # true scale every frame, 0.97-1.01x at 0.2-0.3 s; docs/real_imu.md). 0: every frame.
+    # true scale every frame, 0.97-1.02x at 0.25-0.3 s; docs/initialisation.md). 0: every frame.
     init_align_spacing_s: float = 0.25
     # After a dynamic initialisation, the frames that already left the window are smoothed
     # once with the IMU, anchored at the oldest keyframe's solved state (vio.init_smoothing);
