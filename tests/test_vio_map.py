@@ -14,7 +14,7 @@ from avio.errors import ConfigError, DataError
 from avio.frontend.oracle import OracleFrontend
 from avio.geometry.projection import MIN_DEPTH
 from avio.vio.keyframe_map import MapCollector, MapConfig
-from avio.vio.run import run_visual_inertial
+from avio.vio.run import combine_listeners, run_visual_inertial
 from avio.vio.visual_inertial import VioConfig
 
 
@@ -54,13 +54,21 @@ def test_map_of_a_rendered_run_lies_on_the_true_surface(room_4s: Path) -> None:
     IMUs; here that under-weights the IMU and the map's median depth error goes from 2.75 % to
     4.0 % (scale 1.004 against 0.999)."""
     collector = MapCollector()
+    late = MapCollector()  # attached without sampling: reads each keyframe's image at the end
     with open_sequence(room_4s) as seq:
         result = run_visual_inertial(seq, OracleFrontend(seq), VioConfig(imu_noise_scale=1.0),
-                                     progress=False, on_frame=collector.on_frame)
+                                     progress=False, on_frame=combine_listeners(
+                                         collector.on_frame, lambda i, tr: late.attach(tr)))
         retired = collector.n_points
         collector.finish()
-        points = collector.points(lambda t_ns: seq.image(int(seq.frame_times_ns.searchsorted(
-            t_ns))))
+        late.finish()
+        reads = []
+        image_at = lambda t_ns: reads.append(t_ns) or seq.image(  # noqa: E731
+            int(seq.frame_times_ns.searchsorted(t_ns)))
+        points = collector.points(image_at)
+        assert reads == []  # every grey value was sampled while the tracker held the image
+        late_points = late.points(image_at)
+        assert len(reads) == late.keyframes and (late_points.grey == points.grey).all()
         assert seq.has_depth and result["init"] is not None
         depth_true = []
         for fid in np.unique(points.frame):

@@ -15,7 +15,9 @@ A patch's point is kept (*converged*) when
 - at the end of the run only: its keyframe has at least ``min_newer_keyframes`` newer frames
   in the window (a leaving keyframe has a whole window of them).
 Memory grows with the map alone (a few arrays per keyframe; a 30 s run has a few thousand
-points); the grey values are read from the keyframe images on demand (:meth:`points`).
+points). The grey values are sampled from each frame's image while the tracker holds it
+(:meth:`on_frame`), so writing the map reads no image again; a keyframe that was never seen
+there (a collector attached late) has its image read on demand (:meth:`points`).
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class MapCollector:
         self._parts: list[MapPoints] = []
         self._n = 0
         self._tracker: VisualOdometry | None = None
+        # frame id -> grey values of its patches (in the graph's patch order), sampled from
+        # the image the tracker read for it, for the frames still in the window
+        self._grey: dict[int, np.ndarray] = {}
 
     @property
     def n_points(self) -> int:
@@ -99,8 +104,18 @@ class MapCollector:
 
     def on_frame(self, i: int, tracker: VisualOdometry) -> None:
         """A frame listener (``run_visual_inertial(..., on_frame=...)``) that attaches on the
-        first frame: no keyframe leaves before, the window then holds one frame."""
+        first frame (no keyframe leaves before, the window then holds one frame) and samples
+        the grey values of the newest frame's patches from the image just read."""
         self.attach(tracker)
+        g, last = tracker.graph, tracker.last_image
+        if last is None or not len(g):
+            return
+        fid, image = last
+        if fid != g.frame_ids[-1] or fid in self._grey:
+            return  # a frame not tracked (skipped or dropped), or one already sampled
+        window = set(g.frame_ids)
+        self._grey = {f: v for f, v in self._grey.items() if f in window}
+        self._grey[fid] = _sample(np.asarray(image), g.patch_uv[g.patches_of([fid])].numpy())
 
     def keyframe_leaves(self, tracker: VisualOdometry) -> None:
         """The oldest keyframe (graph index 0) is leaving: keep its converged points."""
@@ -125,11 +140,8 @@ class MapCollector:
         if image_at is not None:
             for k, part in enumerate(self._parts):
                 if part.grey is None and len(part):
-                    image = np.asarray(image_at(int(part.t_ns[0])))
-                    h, w = image.shape[:2]
-                    u = np.clip(np.rint(part.uv[:, 0]).astype(int), 0, w - 1)
-                    v = np.clip(np.rint(part.uv[:, 1]).astype(int), 0, h - 1)
-                    self._parts[k] = replace(part, grey=image[v, u].astype(np.uint8))
+                    grey = _sample(np.asarray(image_at(int(part.t_ns[0]))), part.uv)
+                    self._parts[k] = replace(part, grey=grey)
         return MapPoints.concat(self._parts)
 
     def _collect(self, tracker: VisualOdometry, k: int) -> None:
@@ -152,10 +164,13 @@ class MapCollector:
         X_c = backproject(uv, d, tracker.K)
         X_w = X_c @ R_wc.T + t_wc
         n = int(idx.numel())
+        grey = self._grey.pop(fid, None)
+        if grey is not None:
+            grey = grey[keep.numpy()] if grey.shape[0] == keep.shape[0] else None
         self._parts.append(MapPoints(
             X_w.numpy().copy(), (1.0 / d).numpy(), uv.numpy().copy(),
             np.full(n, fid, np.int64), np.full(n, g.t_ns[k], np.int64),
-            obs.numpy().astype(np.int64)))
+            obs.numpy().astype(np.int64), grey))
         self._n += n
         self.keyframes += 1
 
@@ -172,3 +187,12 @@ class MapCollector:
         conf = pred.confidence.detach().mean(-1)
         sel = (pred.edge_src == fid) & (conf >= self.cfg.min_confidence)
         return torch.bincount(pred.edge_patch[sel] - own[0], minlength=n)[:n]
+
+
+def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Grey values (N,) uint8 of ``image`` at the pixels nearest to ``uv`` (N,2), clipped to
+    the image."""
+    h, w = image.shape[:2]
+    u = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+    return image[v, u].astype(np.uint8)
