@@ -59,6 +59,31 @@ def test_smoothing_recovers_the_true_poses_from_a_drifted_bootstrap(seed: int) -
     assert max(rot) < 0.01
 
 
+@settings(max_examples=5)
+@given(seed=st.integers(0, 10_000))
+def test_frames_without_a_visual_pose_are_posed_from_the_imu(seed: int) -> None:
+    """The first frames come from a broken bootstrap (a restarted one's predecessor: mirrored,
+    off in scale): flagged as no visual pose, they get the IMU's poses back from the first
+    good frame, and the good frames stay as the IMU and their visual poses agree."""
+    c = _case(seed)
+    n = len(c["t"]) - 1
+    k0 = 12  # frames 0 .. k0-1 are the broken bootstrap's
+    broken = [(c["R"][k], -3.0 * c["p"][k]) for k in range(k0)]
+    good = [(c["R"][k], c["p"][k]) for k in range(k0, n)]
+    visual = [k >= k0 for k in range(n)]
+    out = smooth_before_anchor(c["t"][:n], broken + good, c["imu"], (c["R"][n], c["p"][n]),
+                               c["v"][n], (np.zeros(3), np.zeros(3)), ImuNoise(), visual=visual)
+    err = np.linalg.norm([o[1] - c["p"][k] for k, o in enumerate(out)], axis=1)
+    off = np.linalg.norm([b[1] - c["p"][k] for k, b in enumerate(broken)], axis=1)
+    # as close as the IMU integrates this motion: its midpoint samples, chained back from the
+    # anchor alone, are up to ~8 mm off over these 1.25 s
+    assert err.max() < 0.01 < 0.1 < off.max(), (err.max(), off.max())
+    with pytest.raises(ValueError, match="visual flags"):
+        smooth_before_anchor(c["t"][:n], broken + good, c["imu"], (c["R"][n], c["p"][n]),
+                             c["v"][n], (np.zeros(3), np.zeros(3)), ImuNoise(),
+                             visual=visual[1:])
+
+
 def test_nothing_before_the_anchor_is_nothing_to_do() -> None:
     c = _case(0, n_frames=1)
     assert smooth_before_anchor(c["t"][:0], [], [], (c["R"][0], c["p"][0]), c["v"][0],

@@ -77,6 +77,44 @@ def test_moving_start_initialises_with_the_learned_front_end(room: Path) -> None
 
 
 @pytest.mark.slow
+def test_a_bootstrap_moving_against_the_imu_is_restarted(room: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two alignments in a row that find the visual translation opposite to the IMU's (made
+    so here) restart the visual bootstrap from the newest frame; the next one initialises, and
+    the frames of the first get their poses from the IMU alone."""
+    import avio.vio.visual_inertial as vi
+
+    real, calls = vi.align_visual_inertial, []
+
+    def flipped_twice(*args: object, **kwargs: object) -> object:
+        res = real(*args, **kwargs)
+        calls.append(res)
+        if len(calls) <= 2:  # a mirrored bootstrap: scale -5, 3.3 standard deviations below 0
+            return dataclasses.replace(res, ok=False, reason="test: wrong sign", scale=-5.0,
+                                       scale_rel_std=0.3)
+        return res
+
+    monkeypatch.setattr(vi, "align_visual_inertial", flipped_twice)
+    with pytest.raises(ConfigError, match="init_restart_after"):
+        VioConfig(init_restart_after=-1)
+    result, ev = _run(room, start=40)
+    restart = result["bootstrap_restarts"]
+    assert len(restart) == 1 and restart[0]["frame"] == result["init_attempts"][1]["frame"]
+    init = result["init"]
+    assert init["kind"] == "dynamic" and init["frame"] > restart[0]["frame"]
+    # the new bootstrap waits its own init_window_s before it aligns
+    assert init["t_s"] >= restart[0]["t_s"] + VioConfig().init_window_s - 0.06
+    assert len(result["t_ns"]) == result["frames"] and np.isfinite(result["p_wb"]).all()
+    assert result["reinitialisations"] == []
+    # From the initialisation on as good as without the restart. Before it (measured 0.15 m
+    # over all frames): the second bootstrap saw near-constant velocity, so its alignment's
+    # scale was 16 % off and its frames keep some of that; the first bootstrap's frames follow
+    # the IMU alone for 1.75 s back from them.
+    assert ev["ate_se3_from_init"]["rmse"] < 0.03, ev["ate_se3_from_init"]
+    assert ev["ate_se3"]["rmse"] < 0.25, ev["ate_se3"]
+
+
+@pytest.mark.slow
 def test_standing_still_does_not_drift(room: Path) -> None:
     result, _ = _run(room, stop=34)  # at rest the whole time
     p = result["p_wb"]

@@ -333,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         if vio:
             summary["init_attempts"] = result["init_attempts"]
             summary["reinitialisation_log"] = result["reinitialisations"]
+            summary["bootstrap_restarts"] = result["bootstrap_restarts"]
             summary["zero_velocity_frames"] = result["zero_velocity_frames"]
             summary["skipped_frames"] = result["skipped_frames"]
             write_keyframes(out / "keyframes.csv", result["keyframes"])
@@ -391,7 +392,9 @@ def report_lines(summary: dict, out: Path) -> list[str]:
         init = summary.get("init")
         lines.append("init      " + (f"{init['kind']} at frame {init['frame']} "
                                       f"({init['t_s']:.2f} s)" if init else "never initialised")
-                     + f", {summary['reinitialisations']} re-initialisations")
+                     + f", {summary['reinitialisations']} re-initialisations"
+                     + (f", visual bootstrap restarted {len(restarts)}x"
+                        if (restarts := summary.get("bootstrap_restarts")) else ""))
     metrics = summary.get("metrics")
     if metrics is not None:
         se3, sim3 = metrics["ate_se3"], metrics["ate_sim3"]

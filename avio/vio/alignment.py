@@ -271,11 +271,11 @@ def align_visual_inertial(
     t_bc = T_bc[:3, 3]
     c = p + R @ t_bc  # visual camera centres
     A, b = _alignment_system(c, R, t_bc, T, dp, dv)
-    x, rms, _ = _lstsq(A, b, residual_floor)
+    x, rms, rel0 = _lstsq(A, b, residual_floor)
     s0, g_v = float(x[-1]), x[3 * N:3 * N + 3]
     g_norm = float(np.linalg.norm(g_v))
     partial: dict = dict(bias_gyro=bg, scale=s0, residual=rms, gravity_unconstrained=g_norm,
-                         rotation_residual=rot_rms)
+                         rotation_residual=rot_rms, scale_rel_std=rel0)
     if not (np.isfinite(s0) and np.isfinite(g_norm)):
         return refuse("the linear alignment gave a non-finite scale or gravity", **partial)
     if s0 < min_scale:

@@ -51,11 +51,14 @@ def _pose3(R: np.ndarray, p: np.ndarray) -> gtsam.Pose3:
 def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSamples],
                          anchor: Pose, anchor_v: np.ndarray,
                          bias: tuple[np.ndarray, np.ndarray], noise: ImuNoise,
-                         config: SmoothingConfig | None = None) -> list[Pose]:
+                         config: SmoothingConfig | None = None,
+                         visual: list[bool] | None = None) -> list[Pose]:
     """Refined poses of the frames at ``t_ns`` (N, increasing, all before the anchor), given
     their current ``poses``, ``imu[k]`` from frame k to frame k+1 (frame N is the anchor,
     so N intervals), the anchor's pose and velocity and the bias (acc, gyro) it was solved
-    with. Returns N poses in the order given."""
+    with. ``visual[k]`` False: frame k's pose is no visual estimate (a restarted bootstrap's
+    predecessor), so no relative-pose factor leaves it and it starts from the IMU's
+    prediction back from frame k+1. Returns N poses in the order given."""
     cfg = config or SmoothingConfig()
     n = len(poses)
     if n == 0:
@@ -63,9 +66,14 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     if len(t_ns) != n or len(imu) != n:
         raise ValueError(f"{n} poses need {n} times and {n} IMU intervals, got "
                          f"{len(t_ns)} and {len(imu)}")
+    if visual is not None and len(visual) != n:
+        raise ValueError(f"{n} poses need {n} visual flags, got {len(visual)}")
     X, V, B = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.V, gtsam.symbol_shorthand.B
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     ba, bg = (np.asarray(b, dtype=np.float64) for b in bias)
+    if visual is not None and not all(visual):
+        poses = _predicted_back(t_ns, list(poses), imu, anchor, anchor_v, (ba, bg), noise,
+                                visual)
     all_poses = [*poses, anchor]
     rel = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[cfg.rel_rot_sigma_rad] * 3,
                                                  [cfg.rel_trans_sigma_m] * 3])
@@ -83,8 +91,9 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     for k in range(n):
         pim = pim_from_samples(imu[k], ba, bg, noise)
         graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(0), pim))
-        between = _pose3(*all_poses[k]).between(_pose3(*all_poses[k + 1]))
-        graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), between, rel))
+        if visual is None or visual[k]:
+            between = _pose3(*all_poses[k]).between(_pose3(*all_poses[k + 1]))
+            graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), between, rel))
     held = gtsam.noiseModel.Isotropic.Sigma(6, cfg.anchor_sigma)
     graph.add(gtsam.PriorFactorPose3(X(n), _pose3(*anchor), held))
     graph.add(gtsam.PriorFactorVector(V(n), np.asarray(anchor_v, dtype=np.float64),
@@ -101,4 +110,38 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
         pose = result.atPose3(X(k))
         out.append((np.array(pose.rotation().matrix()),  # copies: gtsam's are read-only
                     np.array(pose.translation(), dtype=np.float64)))
+    return out
+
+
+def _predicted_back(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSamples], anchor: Pose,
+                    anchor_v: np.ndarray, bias: tuple[np.ndarray, np.ndarray], noise: ImuNoise,
+                    visual: list[bool]) -> list[Pose]:
+    """``poses`` with each frame k whose ``visual[k]`` is False replaced by the IMU's
+    prediction back from frame k+1 (its velocity by finite differences where frame k+1 has a
+    visual pose, the anchor's for the anchor): the smoothing's starting point there."""
+    n = len(poses)
+    out = list(poses)
+    g = np.array([0.0, 0.0, -noise.gravity])
+    v_back = None  # the predicted velocity of frame k+1 when it was predicted too
+    for k in range(n - 1, -1, -1):
+        if visual[k]:
+            v_back = None
+            continue
+        R_j, p_j = (out[k + 1] if k + 1 < n else anchor)
+        if k + 1 == n:
+            v_j = np.asarray(anchor_v, dtype=np.float64)
+        elif v_back is not None:
+            v_j = v_back
+        else:
+            p_next = out[k + 2][1] if k + 2 < n else anchor[1]
+            dt = (int(t_ns[k + 2]) - int(t_ns[k + 1])) * 1e-9 if k + 2 < n else None
+            v_j = (np.asarray(anchor_v, dtype=np.float64) if dt is None
+                   else (np.asarray(p_next) - np.asarray(p_j)) / dt)
+        pim = pim_from_samples(imu[k], *bias, noise)
+        dt = pim.deltaTij()
+        R_i = np.asarray(R_j) @ np.asarray(pim.deltaRij().matrix()).T
+        v_i = v_j - g * dt - R_i @ np.asarray(pim.deltaVij())
+        p_i = np.asarray(p_j) - v_i * dt - 0.5 * g * dt * dt - R_i @ np.asarray(pim.deltaPij())
+        out[k] = (R_i, p_i)
+        v_back = v_i
     return out

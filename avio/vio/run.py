@@ -165,6 +165,7 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
                  on_frame)
     out.update(init=vio.init, init_attempts=vio.init_attempts,
                reinitialisations=vio.reinitialisations,
+               bootstrap_restarts=vio.bootstrap_restarts,
                zero_velocity_frames=vio.zero_velocity_frames,
                skipped_frames=len(vio.skipped), keyframes=vio.keyframes())
     return out

@@ -73,6 +73,11 @@ def _read(image: np.ndarray | Callable[[], np.ndarray]) -> np.ndarray:
     return image() if callable(image) else image
 
 
+# A negative alignment scale this many of its standard deviations below zero counts as a
+# bootstrap moving against the IMU (one-sided, about 2 % by chance per attempt).
+WRONG_SIGN_SIGMAS = 2.0
+
+
 @dataclass(frozen=True)
 class VioConfig:
     """Visual-inertial tracking parameters; ``tracking`` holds the visual ones (patches,
@@ -98,6 +103,10 @@ class VioConfig:
     # scale towards zero (ground-truth poses with 3 mm of noise, a 3-s moving start: 0.13x the
     # true scale every frame, 0.97-1.02x at 0.25-0.3 s; docs/initialisation.md). 0: every frame.
     init_align_spacing_s: float = 0.25
+    # Restart the visual bootstrap after this many alignments in a row found its translation
+    # opposite to the IMU's (a linear scale below zero by WRONG_SIGN_SIGMAS of its standard
+    # deviations): a mirrored or diverged bootstrap does not recover by waiting. 0: never.
+    init_restart_after: int = 2
     # After a dynamic initialisation, the frames that already left the window are smoothed
     # once with the IMU, anchored at the oldest keyframe's solved state (vio.init_smoothing);
     # False keeps the bootstrap's aligned poses for them.
@@ -204,6 +213,9 @@ class VioConfig:
         if not self.init_align_spacing_s >= 0:
             raise ConfigError(f"init_align_spacing_s must be >= 0, got "
                               f"{self.init_align_spacing_s}")
+        if not (isinstance(self.init_restart_after, int) and self.init_restart_after >= 0):
+            raise ConfigError(f"init_restart_after must be an integer >= 0, got "
+                              f"{self.init_restart_after!r}")
         if not (self.skip_flow_frac >= 0 and self.max_skipped_run >= 0):
             raise ConfigError("skip_flow_frac and max_skipped_run must be >= 0")
         for name in ("imu_noise_scale", "imu_walk_scale"):
@@ -295,6 +307,9 @@ class VisualInertialOdometry(VisualOdometry):
         self._vo_start: tuple[int, int] | None = None  # (frame id, t_ns) of the VO bootstrap
         self._last_attempt_ns: int | None = None
         self._guessed: set[int] = set()  # frames given their predecessor's pose before init
+        self.bootstrap_restarts: list[dict] = []
+        self._wrong_sign = 0  # alignments in a row with a confidently negative scale
+        self._restart_id: int | None = None  # first frame of the current bootstrap if restarted
         # the last solved round's matches (edges, targets, weights, source frame ids): what
         # the marginalisation of the oldest keyframe linearises its patches' factors with
         self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -758,10 +773,14 @@ class VisualInertialOdometry(VisualOdometry):
         elapsed = (t_ns - self._first_t_ns) * 1e-9
         entry = {"kind": "dynamic", "frame": frame_id, "t_s": elapsed, "ok": bool(res.ok),
                  "reason": res.reason, "frames": len(ids), "scale": float(res.scale),
-                 "residual": float(res.residual)}
+                 "scale_rel_std": float(res.scale_rel_std), "residual": float(res.residual)}
         self.init_attempts.append(entry)
         if not res.ok:
             log.info("alignment refused at frame %d: %s", frame_id, res.reason)
+            wrong = res.scale < 0 and res.scale_rel_std * WRONG_SIGN_SIGMAS <= 1.0
+            self._wrong_sign = self._wrong_sign + 1 if wrong else 0
+            if cfg.init_restart_after and self._wrong_sign >= cfg.init_restart_after:
+                self._restart_bootstrap(frame_id, elapsed)
             return
         self._apply_alignment(ids, res)
         self._finish_init("dynamic", frame_id, t_ns, {
@@ -810,6 +829,23 @@ class VisualInertialOdometry(VisualOdometry):
             self.states[fid] = KeyframeState(np.asarray(v, dtype=np.float64), ba.copy(),
                                              bg.copy(), ba.copy(), bg.copy())
 
+    def _restart_bootstrap(self, frame_id: int, elapsed: float) -> None:
+        """Start the visual bootstrap again from the newest frame: the older ones leave the
+        window with their poses and no later alignment uses them; the smoothing at the
+        initialisation poses them from the IMU alone (their visual poses are of the broken
+        bootstrap)."""
+        g = self.graph
+        while len(g) > 1:
+            super()._retire_oldest()
+        self._restart_id = g.frame_ids[0]
+        self.initialized = False
+        self._vo_start = None
+        self._last_attempt_ns = None
+        self._wrong_sign = 0
+        self.bootstrap_restarts.append({"frame": int(frame_id), "t_s": elapsed})
+        log.warning("restarted the visual bootstrap at frame %d: its translation opposes the "
+                    "IMU's", frame_id)
+
     def _finish_init(self, kind: str, frame_id: int, t_ns: int, extra: dict) -> None:
         """Switch to VIBA: one full solve of the window (first-keyframe priors as gauge)."""
         self.vio_ready = True
@@ -844,9 +880,12 @@ class VisualInertialOdometry(VisualOdometry):
             return
         poses = [tuple(x.numpy() for x in self.history.resolve(f, window)) for f in chain]
         st = self.states[anchor]
+        # frames of a restarted bootstrap's broken predecessor: no visual relative pose
+        visual = (None if self._restart_id is None
+                  else [f >= self._restart_id for f in chain])
         out = smooth_before_anchor(np.array([self.history.t_ns[f] for f in chain]), poses, imu,
                                    (g.R[0].numpy(), g.t[0].numpy()), st.v, (st.ba, st.bg),
-                                   self.params)
+                                   self.params, visual=visual)
         for f, (R, p) in zip(chain, out, strict=True):
             self.history.set_absolute(f, self.history.t_ns[f], torch.as_tensor(R),
                                       torch.as_tensor(p))
