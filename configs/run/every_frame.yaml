@@ -33,6 +33,7 @@ init_max_gravity_error: 0.1
 init_max_residual: 0.1
 init_max_scale_std: 0.2
 init_align_spacing_s: 0.25
+init_restart_after: 2
 static_window_s: 1.0
 still_window_s: 0.5
 still_flow_px: 1.0
