@@ -117,8 +117,9 @@ def _predicted_back(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSamples], 
                     anchor_v: np.ndarray, bias: tuple[np.ndarray, np.ndarray], noise: ImuNoise,
                     visual: list[bool]) -> list[Pose]:
     """``poses`` with each frame k whose ``visual[k]`` is False replaced by the IMU's
-    prediction back from frame k+1 (its velocity by finite differences where frame k+1 has a
-    visual pose, the anchor's for the anchor): the smoothing's starting point there."""
+    prediction back from frame k+1: the smoothing's starting point there. Frame k+1's velocity
+    is the one predicted with it, else the finite difference to frame k+2, else (frame k+1 is
+    the anchor or the last frame before it) the anchor's."""
     n = len(poses)
     out = list(poses)
     g = np.array([0.0, 0.0, -noise.gravity])
