@@ -833,7 +833,7 @@ class VisualInertialOdometry(VisualOdometry):
         """Start the visual bootstrap again from the newest frame: the older ones leave the
         window with their poses and no later alignment uses them; the smoothing at the
         initialisation poses them from the IMU alone (their visual poses are of the broken
-        bootstrap)."""
+        bootstrap), as far back as the IMU is still buffered (``init_max_window_s`` + 1 s)."""
         g = self.graph
         while len(g) > 1:
             super()._retire_oldest()
