@@ -112,6 +112,11 @@ def test_a_bootstrap_moving_against_the_imu_is_restarted(room: Path,
     # the IMU alone for 1.75 s back from them.
     assert ev["ate_se3_from_init"]["rmse"] < 0.03, ev["ate_se3_from_init"]
     assert ev["ate_se3"]["rmse"] < 0.25, ev["ate_se3"]
+    # turned off, the same two answers only delay it: the third alignment initialises
+    calls.clear()
+    off, _ = _run(room, start=40, init_restart_after=0)
+    assert off["bootstrap_restarts"] == []
+    assert off["init"]["frame"] == off["init_attempts"][2]["frame"] < init["frame"]
 
 
 @pytest.mark.slow
