@@ -71,8 +71,9 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     X, V, B = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.V, gtsam.symbol_shorthand.B
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     ba, bg = (np.asarray(b, dtype=np.float64) for b in bias)
+    pims = [pim_from_samples(samples, ba, bg, noise) for samples in imu]
     if visual is not None and not all(visual):
-        poses = _predicted_back(t_ns, list(poses), imu, anchor, anchor_v, (ba, bg), noise,
+        poses = _predicted_back(t_ns, list(poses), pims, anchor, anchor_v, noise.gravity,
                                 visual)
     all_poses = [*poses, anchor]
     rel = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[cfg.rel_rot_sigma_rad] * 3,
@@ -89,8 +90,7 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     values.insert(V(n), np.asarray(anchor_v, dtype=np.float64))
     values.insert(B(0), gtsam.imuBias.ConstantBias(ba, bg))
     for k in range(n):
-        pim = pim_from_samples(imu[k], ba, bg, noise)
-        graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(0), pim))
+        graph.add(imu_factor(X(k), V(k), X(k + 1), V(k + 1), B(0), pims[k]))
         if visual is None or visual[k]:
             between = _pose3(*all_poses[k]).between(_pose3(*all_poses[k + 1]))
             graph.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), between, rel))
@@ -113,32 +113,29 @@ def smooth_before_anchor(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSampl
     return out
 
 
-def _predicted_back(t_ns: np.ndarray, poses: list[Pose], imu: list[ImuSamples], anchor: Pose,
-                    anchor_v: np.ndarray, bias: tuple[np.ndarray, np.ndarray], noise: ImuNoise,
-                    visual: list[bool]) -> list[Pose]:
+def _predicted_back(t_ns: np.ndarray, poses: list[Pose], pims: list, anchor: Pose,
+                    anchor_v: np.ndarray, gravity: float, visual: list[bool]) -> list[Pose]:
     """``poses`` with each frame k whose ``visual[k]`` is False replaced by the IMU's
-    prediction back from frame k+1: the smoothing's starting point there. Frame k+1's velocity
-    is the one predicted with it, else the finite difference to frame k+2, else (frame k+1 is
-    the anchor or the last frame before it) the anchor's."""
+    prediction back from frame k+1 through ``pims[k]``: the smoothing's starting point there.
+    Frame k+1's velocity is the one predicted with it, else the finite difference to frame
+    k+2, else (frame k+1 is the anchor or the last frame before it) the anchor's."""
     n = len(poses)
     out = list(poses)
-    g = np.array([0.0, 0.0, -noise.gravity])
+    g = np.array([0.0, 0.0, -gravity])
     v_back = None  # the predicted velocity of frame k+1 when it was predicted too
     for k in range(n - 1, -1, -1):
         if visual[k]:
             v_back = None
             continue
         R_j, p_j = (out[k + 1] if k + 1 < n else anchor)
-        if k + 1 == n:
-            v_j = np.asarray(anchor_v, dtype=np.float64)
-        elif v_back is not None:
+        if v_back is not None:
             v_j = v_back
+        elif k + 2 < n:
+            v_j = (np.asarray(out[k + 2][1]) - np.asarray(p_j)) / (
+                (int(t_ns[k + 2]) - int(t_ns[k + 1])) * 1e-9)
         else:
-            p_next = out[k + 2][1] if k + 2 < n else anchor[1]
-            dt = (int(t_ns[k + 2]) - int(t_ns[k + 1])) * 1e-9 if k + 2 < n else None
-            v_j = (np.asarray(anchor_v, dtype=np.float64) if dt is None
-                   else (np.asarray(p_next) - np.asarray(p_j)) / dt)
-        pim = pim_from_samples(imu[k], *bias, noise)
+            v_j = np.asarray(anchor_v, dtype=np.float64)
+        pim = pims[k]
         dt = pim.deltaTij()
         R_i = np.asarray(R_j) @ np.asarray(pim.deltaRij().matrix()).T
         v_i = v_j - g * dt - R_i @ np.asarray(pim.deltaVij())
