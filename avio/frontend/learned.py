@@ -7,6 +7,11 @@ rounded to multiples of 8, which the encoder needs). All coordinates crossing th
 are full-resolution pixels. Each ``predict`` call is independent of the previous ones (no hidden
 state); ``iterations > 1`` re-reads the correlation at the previous call's targets (what the
 VIO loop does between Gauss-Newton steps, minus the solver).
+
+On a ``device`` other than the CPU the network, the feature store, the edge cache and every
+intermediate live there; the interface stays on the host: frames come in as numpy, patches and
+edges as CPU tensors, and patch centres, targets and confidences go back as CPU tensors (the
+one crossing, at the end of each public method). On the CPU every move is a no-op.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+from avio.devices import is_cpu, resolve_device, to_device
 from avio.errors import ArgumentError, ConfigError
 from avio.frontend.edges import EdgeSet, PatchSet
 from avio.frontend.onnx_encoder import OnnxEncoder
@@ -34,6 +40,20 @@ ENCODER_RUNTIMES = ("onnx", "torch")
 # correlation was computed keeps that correlation: 76 % of the edges on MH_01, where most of
 # the rest are new (edges into the new frame, edges of its new patches); docs/speed.md
 DEFAULT_EDGE_REUSE_PX = 2.0
+
+
+def default_encoder_runtime(device: torch.device, runtime: str | None) -> str:
+    """The encoder runtime on ``device``: ``runtime`` where given (ONNX Runtime on the CPU
+    only: a ConfigError elsewhere), else ONNX Runtime on the CPU and the torch module on any
+    other device."""
+    if runtime is None:
+        return "onnx" if is_cpu(device) else "torch"
+    if runtime not in ENCODER_RUNTIMES:
+        raise ConfigError(f"encoder runtime {runtime!r}; choose from {list(ENCODER_RUNTIMES)}")
+    if runtime == "onnx" and not is_cpu(device):
+        raise ConfigError(f"the ONNX Runtime encoder runs on the CPU only; on {device} use "
+                          "--encoder-runtime torch (the default there)")
+    return runtime
 
 
 def default_edge_reuse_px(mode: str) -> float:
@@ -111,15 +131,17 @@ class EdgeCache:
         self.valid: torch.Tensor | None = None  # (S, P, S) bool
         self.hits = self.edges = 0
 
-    def fit(self, slots: int, patches: int, dim: int) -> None:
-        """Room for ``slots`` frames of ``patches`` patches (emptied when it must grow)."""
+    def fit(self, slots: int, patches: int, dim: int,
+            device: torch.device | str = "cpu") -> None:
+        """Room for ``slots`` frames of ``patches`` patches on ``device`` (emptied when it must
+        grow)."""
         if self.valid is not None and self.valid.shape[0] >= slots and (
                 self.valid.shape[1] >= patches and self.x.shape[-1] == dim):
             return
         p = max(patches, 64)
-        self.start = torch.zeros((slots, p, slots, 2))
-        self.x = torch.zeros((slots, p, slots, dim))
-        self.valid = torch.zeros((slots, p, slots), dtype=torch.bool)
+        self.start = torch.zeros((slots, p, slots, 2), device=device)
+        self.x = torch.zeros((slots, p, slots, dim), device=device)
+        self.valid = torch.zeros((slots, p, slots), dtype=torch.bool, device=device)
 
     def forget_frame(self, slot: int) -> None:
         """Drop every edge from or to ``slot`` (its frame left, or its patches changed)."""
@@ -155,13 +177,13 @@ class LearnedFrontend:
     def __init__(self, net: FrontendNet | None = None, weights: str | Path | None = None,
                  image_size: tuple[int, int] | None = None, iterations: int = 1,
                  max_input_size: tuple[int, int] | None = None,
-                 encoder_runtime: str = "onnx",
-                 edge_reuse_px: float = DEFAULT_EDGE_REUSE_PX, precision: str = "fp32") -> None:
-        if encoder_runtime not in ENCODER_RUNTIMES:
-            raise ConfigError(f"encoder runtime {encoder_runtime!r}; choose from "
-                              f"{list(ENCODER_RUNTIMES)}")
+                 encoder_runtime: str | None = None,
+                 edge_reuse_px: float = DEFAULT_EDGE_REUSE_PX, precision: str = "fp32",
+                 device: str | torch.device = "cpu") -> None:
+        self.device = resolve_device(device)
+        encoder_runtime = default_encoder_runtime(self.device, encoder_runtime)
         self.net = net if net is not None else load_frontend(weights or default_weights_path())
-        self.net.eval()
+        self.net.eval().to(self.device)
         self.encoder_runtime = encoder_runtime
         if not edge_reuse_px >= 0:
             raise ConfigError(f"edge_reuse_px must be >= 0, got {edge_reuse_px}")
@@ -171,7 +193,7 @@ class LearnedFrontend:
         self.edge_cache = EdgeCache()
         self._onnx: OnnxEncoder | None = None
         # "bf16": the frozen prediction's per-edge networks in bfloat16 (avio.frontend.precision)
-        self.precision = resolve_precision(precision)
+        self.precision = resolve_precision(precision, self.device)
         self._low = LowPrecisionCopy(lambda: self.net.update) if self.precision == "bf16" else None
         cfg = self.net.config
         self.max_input_size = tuple(max_input_size or (cfg.input_width, cfg.input_height))
@@ -206,7 +228,8 @@ class LearnedFrontend:
         if self.image_size is None or self.input_size is None:
             raise ArgumentError("no frame added yet (image size unknown)")
         w, h = self.image_size
-        return torch.tensor([self.input_size[0] / w / STRIDE, self.input_size[1] / h / STRIDE])
+        return torch.tensor([self.input_size[0] / w / STRIDE, self.input_size[1] / h / STRIDE],
+                            device=self.device)
 
     def add_frame(self, frame_id: int, image: np.ndarray) -> None:
         if image.ndim != 2 or image.dtype != np.uint8:
@@ -216,7 +239,7 @@ class LearnedFrontend:
             raise ArgumentError(f"frame size {size} differs from {self.image_size}")
         if size != self.input_size:
             image = cv2.resize(image, self.input_size, interpolation=cv2.INTER_AREA)
-        x = torch.from_numpy(np.ascontiguousarray(image))[None]
+        x = torch.from_numpy(np.ascontiguousarray(image))[None].to(self.device)
         with torch.no_grad():
             f = self._encode(x)
             score = gradient_score(normalize_image(x))[0]
@@ -255,7 +278,7 @@ class LearnedFrontend:
         """Gradient-biased patch centres (n,2) in full-resolution pixels."""
         score = self.store.score[int(frame_id)]
         centers = select_centers(score, n, "gradient", generator)
-        return centers / self._scale()
+        return (centers / self._scale()).cpu()
 
     def _patch_features(self, patches: PatchSet, slot: torch.Tensor, scale: torch.Tensor,
                         feats: FrameFeatures
@@ -263,8 +286,9 @@ class LearnedFrontend:
         """Matching patches and context of ``patches``, sampled once per frame and patch set
         (a frame whose patch centres did not change since the last call reuses them), and each
         patch's index among its frame's patches."""
+        dev = self.device
         if not len(patches):
-            return None, None, torch.empty(0, dtype=torch.long)
+            return None, None, torch.empty(0, dtype=torch.long, device=dev)
         frames, counts = torch.unique_consecutive(patches.frame, return_counts=True)
         runs = frames.tolist()
         if len(set(runs)) != len(runs):  # a frame's patches not in one run: by frame id
@@ -284,16 +308,16 @@ class LearnedFrontend:
                 one = FrameFeatures([lvl[k:k + 1] for lvl in feats.pyramid],
                                     feats.context[k:k + 1])
                 g, c = self.net.patch_features(
-                    one, torch.zeros(len(centers), dtype=torch.long), centers)
+                    one, torch.zeros(len(centers), dtype=torch.long, device=dev), centers)
                 hit = self._patch_cache[fid] = (centers, g, c)
                 self.edge_cache.forget_source(k)
             pieces.append(hit)
         gmap = torch.cat([h[1] for h in pieces])
         ctx = torch.cat([h[2] for h in pieces])
-        local = torch.cat([torch.arange(n) for n in counts.tolist()])
+        local = torch.cat([torch.arange(n, device=dev) for n in counts.tolist()])
         if order is not None:  # back to the patches' own order
             inv = torch.empty_like(order)
-            inv[order] = torch.arange(len(order))
+            inv[order] = torch.arange(len(order), device=dev)
             gmap, ctx, local = gmap[inv], ctx[inv], local[inv]
         return gmap, ctx, local
 
@@ -304,7 +328,8 @@ class LearnedFrontend:
         """One prediction where edges whose start barely moved keep their cached features; the
         targets of those are their cached start + the new delta."""
         cache, net = self.edge_cache, self.net
-        cache.fit(self.store.capacity, int(local.max()) + 1, net.update.norm.normalized_shape[0])
+        cache.fit(self.store.capacity, int(local.max()) + 1, net.update.norm.normalized_shape[0],
+                  self.device)
         # one flat index into the (S, P, S) cache: index_select and index_copy_ move the same
         # rows as advanced indexing on three axes, several times faster on the CPU
         _, n_p, n_s = cache.valid.shape
@@ -362,7 +387,8 @@ class LearnedFrontend:
     def _slots(self, patches: PatchSet, edge_dst: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Feature-store slots of the patches' frames and of the edges' targets, and each
-        slot's rank in time order (frame ids increase with time)."""
+        slot's rank in time order (frame ids increase with time): built from the CPU inputs,
+        returned on the front end's device."""
         ids = sorted(set(patches.frame.tolist()) | set(edge_dst.tolist()))
         missing = [i for i in ids if i not in self.store]
         if missing:
@@ -372,34 +398,43 @@ class LearnedFrontend:
         for k, fid in enumerate(ids):
             to_slot[fid] = self.store.slot[fid]
             rank[self.store.slot[fid]] = k
-        return to_slot[patches.frame], to_slot[edge_dst], rank
+        return tuple(t.to(self.device) for t in (to_slot[patches.frame], to_slot[edge_dst], rank))
+
+    def _inputs(self, patches: PatchSet, edge_patch: torch.Tensor, start_uv: torch.Tensor
+                ) -> tuple[PatchSet, torch.Tensor, torch.Tensor]:
+        """The patches, edge patches and starts (full-resolution px) on the front end's
+        device, the starts as float32 feature pixels."""
+        dev = self.device
+        return (to_device(patches, dev), edge_patch.to(dev),
+                start_uv.to(dev).float() * self._scale())
 
     def predict(self, patches: PatchSet, edge_patch: torch.Tensor, edge_dst: torch.Tensor,
                 init_uv: torch.Tensor, iterations: int | None = None) -> EdgeSet:
         iters = self.iterations if iterations is None else iterations
         pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
+        dev_patches, edge_patch_d, coords = self._inputs(patches, edge_patch, init_uv)
         with torch.no_grad():
             feats = self.store.features()
-            gmap, ctx, local = self._patch_features(patches, pf, s, feats)
-            coords = init_uv.float() * s
+            gmap, ctx, local = self._patch_features(dev_patches, pf, s, feats)
             conf = torch.full_like(coords, 0.5)
             if iters == 1 and self.edge_reuse_px > 0 and len(edge_patch):
-                coords, conf = self._predict_reusing(feats, gmap, ctx, pf, local, edge_patch,
+                coords, conf = self._predict_reusing(feats, gmap, ctx, pf, local, edge_patch_d,
                                                      dst, coords, rank, s)
             else:
                 for _ in range(iters):
                     if self._low is None:  # through net.predict: what distillation hooks
-                        delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch, dst,
+                        delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch_d, dst,
                                                        coords, rank)
                     else:
                         delta, conf = self._refine(
-                            self._embed(feats, gmap, ctx, edge_patch, dst, coords), pf,
-                            edge_patch, dst, rank)
+                            self._embed(feats, gmap, ctx, edge_patch_d, dst, coords), pf,
+                            edge_patch_d, dst, rank)
                     coords = coords + delta
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)
-        return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv.dtype),
-                       conf.to(init_uv.dtype))
+        # back to the host, in the starts' float type: the crossing to the back end
+        return EdgeSet(patches, edge_patch, edge_dst, init_uv, (coords / s).to(init_uv),
+                       conf.to(init_uv))
 
     def predict_differentiable(self, patches: PatchSet, edge_patch: torch.Tensor,
                                edge_dst: torch.Tensor, init_uv: torch.Tensor,
@@ -442,7 +477,7 @@ class LearnedFrontend:
         ``conf_head_only`` the confidences' gradients reach the confidence layer alone."""
         pf, dst, rank = self._slots(patches, edge_dst)
         s = self._scale()
-        coords = start_uv.float() * s
+        patches, edge_patch, coords = self._inputs(patches, edge_patch, start_uv)
         with torch.no_grad():  # nothing before the predictor learns: computed once, no graph
             feats = self.store.features()
             gmap, ctx, _ = self._patch_features(patches, pf, s, feats)
@@ -452,4 +487,7 @@ class LearnedFrontend:
             anchor_conf = None if anchor is None else anchor(corr, ctx, edge_patch, *frames)[1]
         with torch.enable_grad():
             delta, conf = self.net.update(corr, ctx, edge_patch, *frames, conf_head_only)
-        return (coords + delta) / s, conf, anchor_conf
+        # back to the host (differentiable: the gradients return to the device)
+        host = start_uv.device
+        return (((coords + delta) / s).to(host), conf.to(host),
+                None if anchor_conf is None else anchor_conf.to(host))

@@ -3,7 +3,8 @@
 On a CPU with native bfloat16 matrix units (AVX-512 BF16 or AMX), a 128x128 Linear over the
 ~5,000 edges of a window runs ~3.5x faster in bfloat16 than in float32; where bfloat16 is only
 emulated it is ~10x slower (docs/speed.md). ``auto`` therefore picks bfloat16 only where the
-CPU has it. Training and online learning keep float32: only the frozen, no-gradient
+CPU has it, and on a CUDA device only where the GPU supports it (``torch.cuda.is_bf16_supported``;
+not yet measured on a GPU). Training and online learning keep float32: only the frozen, no-gradient
 prediction uses the copy.
 """
 
@@ -38,13 +39,15 @@ def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
     return False
 
 
-def resolve_precision(precision: str) -> str:
-    """``fp32`` or ``bf16`` for a requested ``precision`` (``auto``: bf16 where the CPU has
-    it natively, else fp32)."""
+def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:
+    """``fp32`` or ``bf16`` for a requested ``precision`` on ``device`` (``auto``: bf16 where
+    the CPU has it natively, or on CUDA where the GPU supports it; else fp32)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision {precision!r}; choose from {list(PRECISIONS)}")
     if precision != "auto":
         return precision
+    if torch.device(device).type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
     return "bf16" if cpu_has_native_bf16() else "fp32"
 
 

@@ -53,7 +53,8 @@ def export_weights(net: FrontendNet, path: str | Path, info: dict[str, Any]) -> 
     path = Path(path)
     meta = config_to_dict({"format": FORMAT, "config": net.config.to_dict(), **info},
                           outside="name")
-    tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
+    # on the host: a file written from a GPU run loads anywhere
+    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in net.state_dict().items()}
     header = {"avio": json.dumps(meta, sort_keys=True)}
     atomic_write_with(path, lambda tmp: save_file(tensors, tmp, metadata=header))
     text = json.dumps(meta, indent=2, sort_keys=True) + "\n"

@@ -16,6 +16,7 @@ reprojected centre plus integer offsets), so all correlations of one edge and le
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -37,6 +38,23 @@ def feature_pyramid(fmap: torch.Tensor, levels: int) -> list[torch.Tensor]:
 BACKENDS = ("auto", "torch", "cpp")
 
 
+@functools.cache
+def cpp_available() -> bool:
+    """Whether the C++ extension ``avio._cpp`` imports (a checkout on PYTHONPATH without a
+    build, or a build for another Python, has none: ``auto`` then runs the torch code)."""
+    try:
+        from avio import _cpp  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def correlation_path(device: str | torch.device = "cpu") -> str:
+    """Which code ``backend="auto"`` runs at inference on ``device``: ``cpp`` or ``torch``
+    (what a log says about a machine)."""
+    return "cpp" if torch.device(device).type == "cpu" and cpp_available() else "torch"
+
+
 def correlation(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: torch.Tensor,
                 edge_dst: torch.Tensor, coords: torch.Tensor, radius: int = 3,
                 patch_radius: int = 1, backend: str = "auto") -> torch.Tensor:
@@ -45,13 +63,15 @@ def correlation(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch: tor
     ``gmap`` (P,C,K) are the patches' matching features (K = (2*patch_radius+1)^2), ``coords``
     (E,2) the current reprojection of each patch centre into frame ``edge_dst`` in level-0
     feature pixels. ``backend="auto"`` runs the C++ kernel ``avio._cpp.correlation`` (same
-    numbers, ~10x faster on 1 thread) when no gradient is needed and all inputs are float32 on
-    the CPU, else the differentiable torch code; ``"torch"`` / ``"cpp"`` force one (tests).
+    numbers, ~10x faster on 1 thread) when no gradient is needed, all inputs are float32 on
+    the CPU and the extension imports, else the differentiable torch code (on a GPU always);
+    ``"torch"`` / ``"cpp"`` force one (tests).
     """
     if backend not in BACKENDS:
         raise ConfigError(f"correlation backend {backend!r}; choose from {list(BACKENDS)}")
     tensors = [gmap, coords, *pyramid]
     fast = all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+    fast = fast and (backend == "cpp" or cpp_available())
     needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
     if backend == "cpp" and (needs_grad or not fast):
         raise ConfigError("correlation backend 'cpp' needs float32 CPU inputs and no autograd")

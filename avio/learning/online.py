@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from avio.data.types import ImuNoise
+from avio.devices import module_device
 from avio.errors import ConfigError
 from avio.geometry.projection import reproject
 from avio.imu.preintegration import preintegrate
@@ -362,7 +363,11 @@ def _visual_trainable(predictor: nn.Module, cfg: LearningConfig) -> nn.Module:
 
 class OnlineLearner:
     """Holds the learnable predictors, their optimisers and the frames' images; the tracker
-    calls :meth:`visual_feedback` and :meth:`imu_feedback` once per tracked frame."""
+    calls :meth:`visual_feedback` and :meth:`imu_feedback` once per tracked frame.
+
+    Its tensors follow the modules it trains (:func:`avio.devices.module_device`): the images
+    and the visual loss where the predictor lives, the IMU loss where the bias GRU does; the
+    feedback takes tensors from anywhere and moves them (differentiably)."""
 
     def __init__(self, predictor: nn.Module | None, bias_net: BiasNet | None,
                  imu_noise: ImuNoise | None = None, config: LearningConfig | None = None,
@@ -372,6 +377,7 @@ class OnlineLearner:
         self.imu_noise = imu_noise or ImuNoise()
         self.predictor = predictor
         self.bias_net = bias_net
+        self.device = module_device(predictor)  # the images and the visual loss
         self.visual = (None if predictor is None else
                        _GuardedOptimizer("visual", _visual_trainable(predictor, self.cfg),
                                          self.cfg.visual_lr, self.cfg, self.stats,
@@ -423,7 +429,8 @@ class OnlineLearner:
         """Keep the frame's (blurred) intensities for the photometric loss."""
         if self.cfg.photometric_contrast:
             image_u8 = local_contrast(image_u8)
-        self.images[int(frame_id)] = grey_image(image_u8, self.cfg.image_blur_sigma)
+        self.images[int(frame_id)] = grey_image(image_u8, self.cfg.image_blur_sigma).to(
+            self.device)
 
     def keep_images(self, frame_ids: list[int]) -> None:
         """Forget the images of frames that left the window."""
@@ -458,6 +465,11 @@ class OnlineLearner:
         ``confidence`` (E,2, with gradients): the confidences ``confidence_target`` scores."""
         if not self.learns("visual") or any(f not in self.images for f in frame_ids):
             return None
+        here = lambda t: None if t is None else t.to(self.device)  # noqa: E731
+        (R_wb, t_wb, inv_depth, patch_uv, patch_frame, edge_patch, edge_dst, intrinsics, T_bc,
+         target_uv, jittered_uv, confidence_drift, solver_weight, confidence) = map(here, (
+            R_wb, t_wb, inv_depth, patch_uv, patch_frame, edge_patch, edge_dst, intrinsics,
+            T_bc, target_uv, jittered_uv, confidence_drift, solver_weight, confidence))
         images = torch.stack([self.images[f] for f in frame_ids])
         r, zm = self.cfg.photometric_radius, self.cfg.photometric_zero_mean
         terms = []
@@ -502,12 +514,13 @@ class OnlineLearner:
         (E,2, with gradients) to the teacher's targets, over the edges it gives; and how
         many those are."""
         ids = np.asarray(frame_ids, dtype=np.int64)
-        uv, ok = self.teacher.targets(ids[patch_frame.numpy()], patch_uv.detach().numpy(),
-                                      inv_depth.detach().numpy(), edge_patch.numpy(),
-                                      ids[edge_dst.numpy()], target_uv.detach().numpy())
+        host = lambda t: t.detach().cpu().numpy()  # noqa: E731
+        uv, ok = self.teacher.targets(ids[host(patch_frame)], host(patch_uv), host(inv_depth),
+                                      host(edge_patch), ids[host(edge_dst)], host(target_uv))
+        uv, ok = uv.to(target_uv), ok.to(target_uv.device)
         if not bool(ok.any()):
             return target_uv.sum() * 0.0, 0
-        dist = (target_uv[ok] - uv[ok].to(target_uv.dtype)).norm(dim=-1)
+        dist = (target_uv[ok] - uv[ok]).norm(dim=-1)
         return huber(dist, self.cfg.teacher_huber_px).mean(), int(ok.sum())
 
     def confidence_drift(self, conf: torch.Tensor, anchor_conf: torch.Tensor) -> torch.Tensor:
@@ -542,8 +555,9 @@ class OnlineLearner:
             smoothed, ok = self.teacher.interval_states(frame_ids)
             states = tuple(np.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
                            for a, b in zip(states, smoothed, strict=True))
-        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-        m = torch.as_tensor(np.asarray(mask), dtype=torch.bool)
+        dev = module_device(self.bias_net)
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
+        m = torch.as_tensor(np.asarray(mask), dtype=torch.bool, device=dev)
         ba, bg = self.predict_bias(t(acc), t(gyro), m, t(prev_ba), t(prev_bg))
         noise = noise or self.imu_noise
         pre = preintegrate(t(acc), t(gyro), t(dt), ba, bg, noise, mask=m)

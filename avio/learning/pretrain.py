@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from avio.backend.torch_ba import visual_gauss_newton
 from avio.config_io import config_to_dict, portable_path
+from avio.devices import module_device, resolve_device, to_device
 from avio.errors import SamplingError, WeightsError, require
 from avio.geometry import so3
 from avio.geometry.projection import reproject_with_depth
@@ -76,11 +77,15 @@ class PretrainObjective(nn.Module):
         a non-finite loss; the training loop then draws another clip.
         """
         st, net = self.settings, self.net
+        # the clip's problem is drawn on the host (the CPU generator: the same draws on every
+        # device), then the clip and the problem move to where the network is
+        host, clip = clip, to_device(clip, module_device(net))
         n_frames, h, w = clip.images.shape
         feats = net.encode(clip.images)
         with torch.no_grad():
-            score = gradient_score(normalize_image(clip.images))
-        pb = build_problem(clip, score, net.config.patches_per_frame, st, gen)
+            score = gradient_score(normalize_image(host.images))
+        pb = to_device(build_problem(host, score, net.config.patches_per_frame, st, gen),
+                       clip.images.device)
         gmap, ctx = net.patch_features(feats, pb.patch_frame, pb.centers)
         K, T_bc = clip.intrinsics, clip.T_bc
         src = pb.patch_frame[pb.edge_patch]
@@ -204,8 +209,9 @@ def _distributed() -> tuple[int, int]:
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
-def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
-    """Train (or resume) and return the final running-mean metrics; rank 0 writes all files."""
+def run_pretraining(cfg: PretrainConfig, device: str = "cpu") -> dict[str, float]:
+    """Train (or resume) on ``device`` and return the final running-mean metrics; rank 0
+    writes all files (checkpoints and weights load on any device)."""
     rank, world = _distributed()
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
@@ -217,7 +223,7 @@ def run_pretraining(cfg: PretrainConfig) -> dict[str, float]:
     ds = ClipDataset(sequences, cfg.clip_len, size=10**9, seed=cfg.seed,
                      max_stride=cfg.max_stride, crop=cfg.crop, augment=True,
                      scale=cfg.scale)
-    net = FrontendNet(preset(cfg.preset))
+    net = FrontendNet(preset(cfg.preset)).to(resolve_device(device))
     objective = PretrainObjective(net, cfg.settings)
     model: nn.Module = DistributedDataParallel(objective) if world > 1 else objective
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

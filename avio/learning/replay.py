@@ -29,6 +29,7 @@ import torch
 from avio.data.default_sequence import cache_dir
 from avio.data.sequence import Sequence
 from avio.data.types import ImuSamples
+from avio.devices import module_device
 from avio.errors import ConfigError
 from avio.imu.preintegration import intervals_from_samples
 from avio.learning.bias_net import BiasNet
@@ -160,16 +161,18 @@ class ReplayBuffer:
         s = self.refiner
         if s is None or len(s) == 0:
             return None
-        i = self._pick(len(s))
-        out = refiner(s.target[i], s.refined[i], s.feats[i], s.ok[i])
-        return huber((out - s.true[i]).norm(dim=-1), self.huber_px).mean()
+        i, dev = self._pick(len(s)), module_device(refiner)
+        b = lambda x: x[i].to(dev)  # noqa: E731 - the minibatch where the module is
+        out = refiner(b(s.target), b(s.refined), b(s.feats), b(s.ok))
+        return huber((out - b(s.true)).norm(dim=-1), self.huber_px).mean()
 
     def bias_loss(self, bias_net: BiasNet) -> torch.Tensor | None:
         """Mean squared error of a minibatch's predicted biases, in prior sigmas."""
         s = self.bias
         if s is None or len(s) == 0:
             return None
-        i = self._pick(len(s))
-        ba, bg = bias_net(s.acc[i], s.gyro[i], s.mask[i], s.prev_ba[i], s.prev_bg[i])
-        return ((((ba - s.true_ba[i]) / self.sigma_acc) ** 2).sum(-1)
-                + (((bg - s.true_bg[i]) / self.sigma_gyro) ** 2).sum(-1)).mean()
+        i, dev = self._pick(len(s)), module_device(bias_net)
+        b = lambda x: x[i].to(dev)  # noqa: E731 - the minibatch where the module is
+        ba, bg = bias_net(b(s.acc), b(s.gyro), b(s.mask), b(s.prev_ba), b(s.prev_bg))
+        return ((((ba - b(s.true_ba)) / self.sigma_acc) ** 2).sum(-1)
+                + (((bg - b(s.true_bg)) / self.sigma_gyro) ** 2).sum(-1)).mean()

@@ -155,19 +155,24 @@ class Predictors:
     frontend_source: Path
     frontend_meta: dict
     refiner: PhotometricRefiner | None = None  # after the network when set
+    # where the network, the bias GRU and the torch window run (the refiner's LK is numpy and
+    # stays on the CPU); the files are written from the host and load on any device
+    device: str = "cpu"
 
 
 def load_predictors(weights: str | Path | None, bias_weights: str | Path | None,
-                    refiner_weights: str | Path | None = None) -> Predictors:
+                    refiner_weights: str | Path | None = None, device: str = "cpu"
+                    ) -> Predictors:
     """The front end (shipped weights by default), the bias network (untrained: it returns
     the previous bias, i.e. random walk, until it learns) and the refiner (none by default:
-    the pre-trained system has none)."""
+    the pre-trained system has none); the two networks on ``device``."""
     from avio.learning.checkpoint import default_weights_path
 
     src = Path(weights) if weights else default_weights_path()
-    bias = BiasNet.load(bias_weights) if bias_weights else BiasNet()
+    bias = (BiasNet.load(bias_weights) if bias_weights else BiasNet()).to(device)
     refiner = PhotometricRefiner.load(refiner_weights) if refiner_weights else None
-    return Predictors(load_frontend(src), bias, src, read_metadata(src), refiner)
+    return Predictors(load_frontend(src).to(device), bias, src, read_metadata(src), refiner,
+                      device)
 
 
 def _bias_in_ba(cfg: AdaptConfig, epoch: int) -> bool:
@@ -193,7 +198,8 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
     of it (None without ``measure``). ``wrap_frontend`` and ``bias_source`` (with
     ``bias_in_ba``) replace the predictors' outputs: the ceilings. ``on_frame`` listens to
     every tracked frame."""
-    frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode))
+    frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode),
+                               device=pred.device)
     if pred.refiner is not None:
         frontend = RefinedFrontend(frontend, pred.refiner)
     if wrap_frontend is not None:
@@ -211,7 +217,7 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
                                      record_edges=True,
                                      bias_net=pred.bias_net if bias_in_ba else None,
                                      learning=learner, bias_source=bias_source,
-                                     switches=switches, on_frame=on_frame)
+                                     switches=switches, on_frame=on_frame, device=pred.device)
     if isinstance(frontend, RefinedFrontend):
         result["refiner_alpha"] = (float(np.mean(frontend.alpha_mean)) if frontend.alpha_mean
                                    else None)
@@ -479,11 +485,12 @@ def replay(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str
            weights: str | Path | None = None, bias_weights: str | Path | None = None,
            resume: bool = False, progress: bool = True, calib: str | Path | None = None,
            topics: Mapping[str, str | None] | None = None,
-           measure: Measure | None = None) -> list[dict]:
+           measure: Measure | None = None, device: str = "cpu") -> list[dict]:
     """Adapt on ``data`` for ``cfg.epochs`` epochs, tracking ``evals`` (never learned on) with
     the kept weights after each; returns the log rows. See the module docstring for what is
     written to ``out``. ``calib`` and ``topics`` (``open_sequence``'s ``image_topic``,
-    ``imu_topic``, ``gt_topic``) are for ROS bags; ``measure`` fills the rows' metrics."""
+    ``imu_topic``, ``gt_topic``) are for ROS bags; ``measure`` fills the rows' metrics;
+    ``device``: where the networks learn (the checkpoint loads on any device)."""
     data, out = Path(data), Path(out)
     open_kw = {"calib": calib, **(topics or {})}
     out.mkdir(parents=True, exist_ok=True)
@@ -495,7 +502,7 @@ def replay(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str
         if state.get("fingerprint") != fingerprint:
             raise ConfigError(f"{ckpt_path}: was written by another configuration or sequence; "
                               f"resume with the same options, or use another --out")
-    pred = load_predictors(weights, bias_weights)
+    pred = load_predictors(weights, bias_weights, device=device)
     with open_sequence(data, **open_kw) as seq:
         noise = imu_params_of(seq)
     learner = make_learner(pred, cfg, noise)

@@ -17,16 +17,17 @@ FRONTENDS = ("learned", "klt")
 
 def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
                   seq: Sequence | None = None,
-                  input_size: tuple[int, int] | None = None, encoder_runtime: str = "onnx",
+                  input_size: tuple[int, int] | None = None, encoder_runtime: str | None = None,
                   edge_reuse_px: float | None = None, mode: str = "vio",
-                  precision: str = "auto") -> Frontend:
+                  precision: str = "auto", device: str = "cpu") -> Frontend:
     """The front end called ``name``: ``learned`` (shipped or given weights, at most
-    ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime``, an
+    ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime`` (None:
+    ONNX Runtime on the CPU, the torch module elsewhere), its torch work on ``device``, an
     edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the
     default of ``mode``), ``klt``, or ``oracle`` (exact matches from the ground truth of
     ``seq``, synthetic data only). ``precision``: the learned front end's per-edge networks in
     bfloat16 or float32 (``auto``: bfloat16 where the CPU has it natively;
-    avio.frontend.precision).
+    avio.frontend.precision). KLT runs on the CPU whatever ``device`` says (OpenCV).
 
     The reuse is on by default for VIO only (``default_edge_reuse_px``). Each front end is
     imported when chosen: only the chosen one's dependencies load (ONNX Runtime, OpenCV)."""
@@ -36,7 +37,7 @@ def make_frontend(name: str, weights: str | Path | None = None, iterations: int 
         reuse = default_edge_reuse_px(mode) if edge_reuse_px is None else edge_reuse_px
         return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
                                encoder_runtime=encoder_runtime, edge_reuse_px=reuse,
-                               precision=precision)
+                               precision=precision, device=device)
     if (weights is not None or iterations != 1 or input_size is not None
             or edge_reuse_px is not None or precision not in ("auto", "fp32")):
         raise ConfigError("--weights, --iterations, --input-size, --edge-reuse-px and "

@@ -150,16 +150,17 @@ def run_visual_inertial(seq: Sequence, frontend: Frontend, config: VioConfig | N
                         learning: OnlineLearner | None = None,
                         switches: dict[int, tuple[str, ...]] | None = None,
                         bias_source: BiasSource | None = None,
-                        on_frame: FrameListener | None = None) -> dict:
+                        on_frame: FrameListener | None = None, device: str = "cpu") -> dict:
     """Track ``seq`` with visual-inertial odometry; returns the metric trajectory of every
     frame, the keyframe states, the initialisation record and timings. With ``learning`` its
     started modules learn while tracking; ``switches`` start and stop them at frames;
     ``bias_source`` replaces the bias GRU's prediction (learned-bias mode; analysis);
-    ``on_frame`` listens to every tracked frame (see ``_track``). The frames go through the
-    streaming API (``avio.vio.stream``), as a live sensor's would."""
+    ``on_frame`` listens to every tracked frame (see ``_track``); ``device``: where the torch
+    window solver and the bias GRU run. The frames go through the streaming API
+    (``avio.vio.stream``), as a live sensor's would."""
     stream = StreamingVio.build(frontend, seq.undistorter, seq.T_bc, imu_params_of(seq), config,
                                 bias_net=bias_net, record_edges=record_edges, learning=learning,
-                                bias_source=bias_source)
+                                bias_source=bias_source, device=device)
     vio = stream.tracker
     out = _track(seq, vio, max_frames, progress, _stream_steps(seq, stream), switches,
                  on_frame)

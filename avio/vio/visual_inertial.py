@@ -42,6 +42,7 @@ from avio.backend.problem import SolveConfig
 from avio.backend.torch_ba import TorchWindow, window_gauss_newton
 from avio.backend.window import ImuConfig, MarginalPrior, Window
 from avio.data.types import ImuNoise, ImuSamples
+from avio.devices import resolve_device
 from avio.errors import AvioError, ConfigError, DataError, ImageError
 from avio.frontend.edges import Frontend
 from avio.geometry.projection import reproject
@@ -265,8 +266,12 @@ class VisualInertialOdometry(VisualOdometry):
                  image_size: tuple[int, int], imu_params: ImuNoise,
                  config: VioConfig | None = None, bias_net: BiasNet | None = None,
                  record_edges: bool = False, learning: OnlineLearner | None = None,
-                 bias_source: BiasSource | None = None) -> None:
+                 bias_source: BiasSource | None = None, device: str | torch.device = "cpu"
+                 ) -> None:
         self.vcfg = config or VioConfig()
+        # where the torch window solver, the learning's replica of it and the bias GRU run;
+        # the graph, the keyframe states and GTSAM stay on the CPU (avio.devices)
+        self.device = resolve_device(device)
         super().__init__(frontend, intrinsics, T_bc, image_size, self.vcfg.tracking,
                          record_edges=record_edges, learning=learning)
         self.params = imu_params = self.vcfg.imu_noise(imu_params)
@@ -284,7 +289,7 @@ class VisualInertialOdometry(VisualOdometry):
             bias_chain=self.vcfg.bias_chain and self.vcfg.solve_mode == "learned")
         if self.vcfg.imu_bias == "learned":
             self.bias_net = bias_net if bias_net is not None else BiasNet()
-            self.bias_net.eval()
+            self.bias_net.eval().to(self.device)
         else:
             self.bias_net = None
         if bias_source is not None and self.bias_net is None:
@@ -444,13 +449,14 @@ class VisualInertialOdometry(VisualOdometry):
         if self.bias_source is not None:
             return self.bias_source(samples, ba, bg)
         acc, gyro, _, mask = padded_intervals([samples])
+        dev = self.device
         with torch.no_grad():
-            pa, pg = self.bias_net(torch.as_tensor(acc, dtype=torch.float32),
-                                   torch.as_tensor(gyro, dtype=torch.float32),
-                                   torch.as_tensor(mask),
-                                   torch.as_tensor(ba[None], dtype=torch.float32),
-                                   torch.as_tensor(bg[None], dtype=torch.float32))
-        return pa[0].double().numpy(), pg[0].double().numpy()
+            pa, pg = self.bias_net(torch.as_tensor(acc, dtype=torch.float32, device=dev),
+                                   torch.as_tensor(gyro, dtype=torch.float32, device=dev),
+                                   torch.as_tensor(mask, device=dev),
+                                   torch.as_tensor(ba[None], dtype=torch.float32, device=dev),
+                                   torch.as_tensor(bg[None], dtype=torch.float32, device=dev))
+        return pa[0].double().cpu().numpy(), pg[0].double().cpu().numpy()
 
     def _vio_round(self, iters: int, detect_still: bool = False
                    ) -> tuple[Edges, object, torch.Tensor] | None:
@@ -495,8 +501,8 @@ class VisualInertialOdometry(VisualOdometry):
         m = self._grad
         if m is not None:
             cfg = dataclasses.replace(self.solve_cfg, iters=iters)
-            tw = TorchWindow.from_window(window, random_walk=cfg.mode == "random_walk")
-            tw.target_uv, tw.weight = m.target, m.weight
+            tw = self._torch_window(window, cfg)
+            tw.target_uv, tw.weight = m.target.to(self.device), m.weight.to(self.device)
             sol = window_gauss_newton(tw, cfg)
             learning.visual_feedback(self.graph.frame_ids, sol.R_wb, sol.t_wb, sol.inv_depth,
                                      tw.patch_uv, tw.patch_frame, tw.edge_patch, tw.edge_dst,
@@ -578,10 +584,15 @@ class VisualInertialOdometry(VisualOdometry):
         cfg = dataclasses.replace(self.solve_cfg, iters=iters)
         if self.vcfg.backend == "gtsam":
             return solve_window(window, cfg, with_cost=False).window
-        tw = TorchWindow.from_window(window, random_walk=cfg.mode == "random_walk")
-        sol = window_gauss_newton(tw, cfg)
-        return window.with_states(*(x.detach().numpy() for x in (
+        sol = window_gauss_newton(self._torch_window(window, cfg), cfg)
+        # the solution back to the host: the graph and the keyframe states are numpy
+        return window.with_states(*(x.detach().cpu().numpy() for x in (
             sol.R_wb, sol.t_wb, sol.v_w, sol.bias_acc, sol.bias_gyro, sol.inv_depth)))
+
+    def _torch_window(self, window: Window, cfg: SolveConfig) -> TorchWindow:
+        """``window`` as the torch replica's tensors on the tracker's device."""
+        return TorchWindow.from_window(window, device=self.device,
+                                       random_walk=cfg.mode == "random_walk")
 
     def _plausible(self, out: Window, edges: Edges, target_uv: torch.Tensor) -> bool:
         """False for a non-finite, too fast or badly fitting solution (lost track)."""
