@@ -82,6 +82,14 @@ def print_config(config: object) -> int:
     return 0
 
 
+def add_device_arg(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--device cpu|cuda``, the same in every command that runs torch work (``what`` says
+    which); checked by :func:`avio.devices.resolve_device` (no CUDA: one error line)."""
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help=f"where {what} runs (default %(default)s; cuda: built and tested "
+                             "on CPU only, not yet run on a GPU; GTSAM stays on the CPU)")
+
+
 def add_bag_args(parser: argparse.ArgumentParser, groundtruth: bool = False) -> None:
     """``--image-topic``, ``--imu-topic`` and ``--gt-topic`` of a ROS bag, the same in every
     command that reads sequences; with ``groundtruth`` also ``--groundtruth FILE`` (commands of
@@ -121,16 +129,17 @@ def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: 
                              "larger frames are shrunk, smaller ones used as they are)")
     if not tracking:
         return
-    parser.add_argument("--encoder-runtime", choices=("onnx", "torch"), default="onnx",
-                        help="learned: what runs the frozen image encoder (default %(default)s, "
-                             "ONNX Runtime, about 2x faster on a CPU)")
+    parser.add_argument("--encoder-runtime", choices=("onnx", "torch"), default=None,
+                        help="learned: what runs the frozen image encoder (default: onnx, ONNX "
+                             "Runtime, about 2x faster on a CPU; torch on --device cuda)")
     parser.add_argument("--edge-reuse-px", type=float, default=None,
                         help="learned: keep an edge's correlation while its start moves at most "
                              "this many pixels (default: 2 with --mode vio, 0 with --mode vo; 0 "
                              "recomputes every edge each frame)")
     parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                         help="learned: the per-edge networks' float type (default %(default)s: "
-                             "bfloat16 where the CPU computes it natively, else float32)")
+                             "bfloat16 where the CPU computes it natively or the GPU supports "
+                             "it, else float32)")
 
 
 def add_tracking_args(parser: argparse.ArgumentParser) -> None:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from helpers.tasks import scheduler_task
 
 from avio.cli import run_main
@@ -265,14 +266,16 @@ def test_ray_scheduler_one_fresh_worker_per_task(monkeypatch: pytest.MonkeyPatch
 @pytest.mark.parametrize(("extra", "says"), [
     (["--methods", "ours", "best"], "unknown method 'best'"),
     (["--data", "no/such/folder"], "no/such/folder: --data folder not found"),
-    (["--device", "cuda"], "--device cuda is not supported yet"),
+    (["--device", "cuda"], "--device cuda: torch"),
     (["--device", "tpu"], "unknown device 'tpu'"),
     (["--sequences", "nope"], "unknown sequence 'nope'"),
     (["--trials", "0"], "--trials, --threads and --workers must be >= 1"),
 ])
 def test_bad_suite_input_is_one_error_line_and_exit_2(tmp_path: Path,
                                                       capsys: pytest.CaptureFixture,
+                                                      monkeypatch: pytest.MonkeyPatch,
                                                       extra: list[str], says: str):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # cuda: refused anywhere
     rc, err = _errors(capsys, ["--suite", "quick", "--out", str(tmp_path / "o"), *extra])
     assert rc == 2 and len(err) == 1, err
     assert err[0].startswith("error: ") and says in err[0]

@@ -29,6 +29,7 @@ from pathlib import Path
 from avio.cli import (
     add_bag_args,
     add_config_args,
+    add_device_arg,
     parse_config,
     print_config,
     run_main,
@@ -68,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--trials", type=int, default=3, help="seeds per ablation entry")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--no-progress", action="store_true")
+    add_device_arg(ap, "the learning (front end, bias GRU, torch window; the --ablation runs "
+                       "stay on the CPU)")
     add_config_args(ap)
     return ap
 
@@ -97,10 +100,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--trials must be >= 1")
     import logging
 
+    from avio.devices import resolve_device
     from avio.errors import DataError
     from avio.eval.adaptation import ablation, adapt
     from avio.threads import set_threads
 
+    resolve_device(a.device)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     for name in ("avio.vio", "avio.learning"):  # per-frame warnings stay out of the log
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -109,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(d).exists():
             raise DataError(d, "sequence not found")
     rows = adapt(a.data, a.eval, cfg, a.out, a.weights, a.bias_weights, resume=a.resume,
-                 progress=not a.no_progress, calib=a.calib, topics=sequence_kwargs(a))
+                 progress=not a.no_progress, calib=a.calib, topics=sequence_kwargs(a),
+                 device=a.device)
     result = {"log": rows}
     if a.ablation:
         result["ablation"] = ablation([a.data, *a.eval], a.out, cfg, a.trials, a.weights,

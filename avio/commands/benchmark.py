@@ -24,8 +24,9 @@ import sys
 import torch
 
 from avio.cli import run_main
+from avio.devices import DEVICES
 from avio.eval.benchmark import BENCHMARKS
-from avio.eval.suite import DEVICES, METHODS, SUITES, SuiteOptions, benchmark_suite
+from avio.eval.suite import METHODS, SUITES, SuiteOptions, benchmark_suite
 from avio.io_utils import atomic_write_text
 
 # suite-only options (dest names): an error without --suite

@@ -28,8 +28,9 @@ from avio.backend.gtsam_window import solve_window
 from avio.backend.marginalization import marginalize_oldest
 from avio.backend.problem import MODES, SolveConfig
 from avio.backend.window import load_window
-from avio.cli import run_main
+from avio.cli import add_device_arg, run_main
 from avio.data.default_sequence import ensure_default_sequence
+from avio.devices import resolve_device
 from avio.errors import SolverError
 from avio.eval.solver_compare import compare_window, summarize
 from avio.eval.synthetic_windows import (
@@ -86,9 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--damping", type=float, default=1e-4)
     ap.add_argument("--n-fixed", type=int, default=2,
                     help="visual mode: leading keyframes held fixed (gauge and scale)")
-    ap.add_argument("--device", default="cpu")
+    add_device_arg(ap, "the torch replica")
     ap.add_argument("--json", type=Path, metavar="PATH", help="also write the full summary here")
     args = ap.parse_args(argv)
+    resolve_device(args.device)
     torch.set_num_threads(1)
     config = SolveConfig(mode=args.mode, iters=args.iters, damping=args.damping,
                          n_fixed=args.n_fixed,

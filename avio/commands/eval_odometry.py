@@ -24,6 +24,7 @@ from typing import Literal
 
 from avio.cli import (
     add_config_args,
+    add_device_arg,
     add_learned_frontend_args,
     parse_config,
     print_config,
@@ -47,7 +48,8 @@ class OdometryEvalConfig:
     weights: str | None = None  # learned: None = the shipped weights
     iterations: int = 1  # learned: network calls per round
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
-    encoder_runtime: Literal["onnx", "torch"] = "onnx"  # learned: what runs the encoder
+    # learned: what runs the encoder (None: onnx on the CPU, torch on cuda)
+    encoder_runtime: Literal["onnx", "torch"] | None = None
     edge_reuse_px: float | None = None  # learned: None = the mode's default (vio 2 px, vo 0)
     precision: Literal["auto", "fp32", "bf16"] = "auto"  # learned: per-edge networks' float type
     skip_flow_frac: float | None = None  # vio: None = VioConfig's default (frames left out)
@@ -56,6 +58,7 @@ class OdometryEvalConfig:
     out: str = "outputs/eval_odometry"  # folder for the trajectories
     json: str | None = None  # also write the table here
     threads: int = 2
+    device: Literal["cpu", "cuda"] = "cpu"  # the learned front end and the torch window
     tracking: VoConfig = VoConfig()  # vio runs cap the keyframe gap at 3 on top
 
     def __post_init__(self) -> None:
@@ -77,6 +80,7 @@ _KEYS = {
     "precision": "precision",
     "skip_flow_frac": "skip_flow_frac",
     "max_frames": "max_frames", "out": "out", "json": "json", "threads": "threads",
+    "device": "device",
     "patches": "tracking.patches_per_frame", "updates": "tracking.updates",
     "confidence_power": "tracking.confidence_power",
     "edge_frame_radius": "tracking.edge_frame_radius",
@@ -110,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=d.out, help="folder for trajectories")
     p.add_argument("--json", default=None, help="write the table here too")
     p.add_argument("--threads", type=int, default=d.threads)
+    add_device_arg(p, "the learned front end and the torch window solver")
     p.add_argument("--mode", choices=("vo", "vio"), default=d.mode,
                    help="vo: visual only (Sim(3)); vio: visual-inertial (also SE(3))")
     p.add_argument("--backend", choices=("gtsam", "torch"), default=d.backend, help="vio only")
@@ -140,12 +145,14 @@ def main(argv: list[str] | None = None) -> int:
 
     from avio.config_io import config_to_dict
     from avio.data import open_sequence
+    from avio.devices import resolve_device
     from avio.eval.odometry import evaluate_run, save_trajectory
     from avio.io_utils import atomic_write_text
     from avio.threads import set_threads
     from avio.vio.run import make_frontend, run_visual_inertial, run_visual_odometry
     from avio.vio.visual_inertial import VioConfig
 
+    resolve_device(cfg.device)
     set_threads(cfg.threads)
     rows = []
     labels = sequence_labels(list(cfg.data))
@@ -163,12 +170,14 @@ def main(argv: list[str] | None = None) -> int:
                                input_size=cfg.input_size if learned else None,
                                encoder_runtime=cfg.encoder_runtime,
                                edge_reuse_px=cfg.edge_reuse_px if learned else None,
-                               mode=cfg.mode, precision=cfg.precision)
+                               mode=cfg.mode, precision=cfg.precision,
+                               device=cfg.device)
             if cfg.mode == "vio":
                 skip = {} if cfg.skip_flow_frac is None else {"skip_flow_frac": cfg.skip_flow_frac}
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),
                                  backend=cfg.backend, imu_bias=cfg.imu_bias, **skip)
-                res = run_visual_inertial(seq, fe, vcfg, cfg.max_frames, record_edges=True)
+                res = run_visual_inertial(seq, fe, vcfg, cfg.max_frames, record_edges=True,
+                                          device=cfg.device)
             else:
                 res = run_visual_odometry(seq, fe, config, cfg.max_frames, record_edges=True)
             ev = evaluate_run(res, seq) or {}

@@ -5,6 +5,7 @@ avio-pretrain --config configs/pretrain/phase9.yaml --steps 10 --out runs/try   
 avio-pretrain --data data/synth_train --out runs/pretrain --steps 2000 \\
     --export runs/pretrain.safetensors
 torchrun --nproc_per_node 2 scripts/pretrain.py --config ...   (gloo, CPU)
+avio-pretrain --config ... --device cuda   (one process; built, not yet run on a GPU)
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ import argparse
 import dataclasses
 import sys
 
-from avio.cli import add_config_args, emit_json, parse_config, parse_given, print_config, run_main
+from avio.cli import (
+    add_config_args,
+    add_device_arg,
+    emit_json,
+    parse_config,
+    parse_given,
+    print_config,
+    run_main,
+)
 from avio.config_io import load_config
 from avio.learning.edge_problem import Perturbation, TrainSettings
 from avio.learning.pretrain import PretrainConfig, run_pretraining
@@ -70,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="this run's name in the exported file's phases (default phase<N>)")
     p.add_argument("--threads", type=int, default=_DEFAULT_THREADS,
                    help="torch CPU threads per process")
+    add_device_arg(p, "the training")
     return p
 
 
@@ -102,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     cfg, a = parse_config(build_parser(), argv, config_from_args)
     if a.print_config:
         return print_config(cfg)
-    metrics = run_pretraining(cfg)
+    from avio.devices import resolve_device
+
+    resolve_device(a.device)  # before any data is read: no CUDA, one error line
+    metrics = run_pretraining(cfg, a.device)
     emit_json(metrics, a.json, indent=1)
     return 0
 

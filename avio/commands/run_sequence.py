@@ -12,6 +12,7 @@ visual-only odometry (scale-free: judge it by the Sim(3) ATE).
   python scripts/run_sequence.py
   python scripts/run_sequence.py --data ../shared/data/euroc/MH_01_easy_frames_100-699
   python scripts/run_sequence.py --config configs/run/default.yaml --backend torch
+  python scripts/run_sequence.py --backend torch --device cuda   (built, not yet run on a GPU)
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import resource
 import sys
 from pathlib import Path
 
-from avio.cli import add_bag_args, add_learned_frontend_args, sequence_kwargs
+from avio.cli import add_bag_args, add_device_arg, add_learned_frontend_args, sequence_kwargs
 from avio.data.default_sequence import DEFAULT_PRESET, DEFAULT_SECONDS, DEFAULT_SEED
 
 MODES = ("vio", "vo")
@@ -82,6 +83,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "busy (checked every 20 frames)")
     ap.add_argument("--fixed-threads", action="store_true",
                     help="keep --threads torch threads whatever else runs")
+    add_device_arg(ap, "the learned front end, the torch window solver, the bias GRU and the "
+                       "online learning")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--viewer", action="store_true",
@@ -122,7 +125,7 @@ def _learning(args: argparse.Namespace, frontend: object, bias_net: object):  # 
     if "visual" in modules and not hasattr(frontend, "predict_differentiable"):
         raise ConfigError("--learn visual needs the learned front end")
     if bias_net is None and "imu" in modules:
-        bias_net = BiasNet()
+        bias_net = BiasNet().to(args.device)
     schedule = learning_preset(args.learning_preset)
     visual = None
     if "visual" in modules:
@@ -157,7 +160,7 @@ def _judge_learned(seq: object, learner: object, frontend: object, bias_net: obj
     cfg = AdaptConfig(mode=args.mode, vio=config, max_frames=args.max_frames,
                       seed=config.tracking.seed, modules=("visual",))
     after = Predictors(frontend.net, bias_net if bias_net is not None else bias0, Path("."), {},
-                       refiner if learner.visual is not None else None)
+                       refiner if learner.visual is not None else None, device=args.device)
     pre = dc.replace(after, net=net0, bias_net=bias0, refiner=None)
     return judge_learned(seq, pre, after, cfg, config.imu_bias == "learned",
                          progress=not args.no_progress)
@@ -245,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     from avio.config_io import config_to_dict, write_config_yaml
     from avio.data import open_sequence
     from avio.data.default_sequence import ensure_default_sequence
+    from avio.devices import resolve_device
     from avio.eval.odometry import evaluate_run, save_trajectory, write_keyframes
     from avio.eval.trajectory import Trajectory
     from avio.io_utils import atomic_write_text
@@ -259,13 +263,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     from avio.vio.visual_odometry import VoConfig
 
+    resolve_device(args.device)  # no CUDA: one error line before anything loads
     set_threads(args.threads)
     config = build_config(args)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
                              edge_reuse_px=args.edge_reuse_px, mode=args.mode,
-                             precision=args.precision)
-    bias_net = BiasNet.load(args.bias_weights) if args.bias_weights else None
+                             precision=args.precision, device=args.device)
+    bias_net = BiasNet.load(args.bias_weights).to(args.device) if args.bias_weights else None
     learner, switches, before = None, None, None
     if args.learn:
         import copy
@@ -300,7 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         if vio:
             result = run_visual_inertial(seq, frontend, config, args.max_frames,
                                          progress=not args.no_progress, bias_net=bias_net,
-                                         learning=learner, switches=switches, on_frame=on_frame)
+                                         learning=learner, switches=switches, on_frame=on_frame,
+                                         device=args.device)
         else:
             # Visual only keeps its own keyframing (no IMU: the gap is unbounded, VoConfig's
             # default; the VIO config's gap of 3 would change the VO numbers).
@@ -326,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
             "encoder_runtime": getattr(frontend, "encoder_runtime", None),
             "edge_reuse_px": getattr(frontend, "edge_reuse_px", None),
             "precision": getattr(frontend, "precision", None),
+            "device": args.device,
             "edges_reused_frac": _reused_fraction(frontend),
             "tracking": {"frames": result["frames"], "timing": result["timing"],
                          "trajectory": str(traj_path)},

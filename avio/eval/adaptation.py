@@ -58,11 +58,11 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
 def adapt(data: str | Path, evals: list[str | Path], cfg: AdaptConfig, out: str | Path,
           weights: str | Path | None = None, bias_weights: str | Path | None = None,
           resume: bool = False, progress: bool = True, calib: str | Path | None = None,
-          topics: Mapping[str, str | None] | None = None) -> list[dict]:
-    """The adaptive mode's replay (:func:`avio.vio.adaptive.replay`) with every pass measured
-    against ground truth, then its plots; returns the log rows."""
+          topics: Mapping[str, str | None] | None = None, device: str = "cpu") -> list[dict]:
+    """The adaptive mode's replay (:func:`avio.vio.adaptive.replay`, learning on ``device``)
+    with every pass measured against ground truth, then its plots; returns the log rows."""
     rows = adaptive.replay(data, evals, cfg, out, weights, bias_weights, resume, progress,
-                           calib, topics, measure=evaluate_run)
+                           calib, topics, measure=evaluate_run, device=device)
     plot_adaptation(Path(out), rows, Path(data), {"calib": calib, **(topics or {})})
     return rows
 

@@ -39,6 +39,7 @@ from avio.data.default_sequence import cache_dir, ensure_default_sequence
 from avio.data.pose_interp import nearest_rows
 from avio.data.sequence import Sequence
 from avio.data.synthetic import Knobs, generate_sequence
+from avio.devices import resolve_device
 from avio.errors import AvioError, ConfigError, EvaluationError
 from avio.eval.metrics import ate, rpe
 from avio.eval.odometry import evaluate_run, save_trajectory
@@ -52,7 +53,6 @@ from avio.vio.visual_inertial import VioConfig
 from avio.vio.visual_odometry import VoConfig
 
 SUITES = ("quick", "full")
-DEVICES = ("cpu", "cuda")
 MH01 = "MH_01_easy_frames_100-699"
 DEFAULT_NAME = "synthetic_default"
 SCHEMA = 1  # of benchmark.json
@@ -293,12 +293,9 @@ def trajectory_name(method: str, sequence: str, seed: int) -> str:
 
 
 def check_device(device: str) -> None:
-    """ConfigError unless ``device`` is one the trackers can run on (today the CPU only)."""
-    if device not in DEVICES:
-        raise ConfigError(f"unknown device {device!r}; choose from {DEVICES}")
-    if device == "cuda":
-        raise ConfigError("--device cuda is not supported yet: the learned front end and the "
-                          "torch backend take no device and run on the CPU; use --device cpu")
+    """ConfigError unless the trackers can run on ``device`` here (cuda: only where torch sees
+    a CUDA device; :func:`avio.devices.resolve_device`)."""
+    resolve_device(device)
 
 
 def run_trial(trial: Trial) -> dict:
@@ -309,11 +306,12 @@ def run_trial(trial: Trial) -> dict:
     m = METHODS[trial.method]
     if m.peer is not None:
         return run_peer_trial(trial)
-    frontend = make_frontend(m.frontend, mode=m.mode)
+    frontend = make_frontend(m.frontend, mode=m.mode, device=trial.device)
     config = trial.tracking_config()
     with open_sequence(trial.path) as seq:
         if m.mode == "vio":
-            res = run_visual_inertial(seq, frontend, config, trial.max_frames, progress=False)
+            res = run_visual_inertial(seq, frontend, config, trial.max_frames, progress=False,
+                                      device=trial.device)
         else:
             res = run_visual_odometry(seq, frontend, config, trial.max_frames, progress=False)
         row = {**trial.key(), "status": "ok", **_accuracy(res, seq, m.mode)}
