@@ -21,6 +21,22 @@ settings.register_profile("avio", deadline=None)
 settings.load_profile("avio")
 
 
+def _present_devices() -> list:
+    """``cpu`` always, ``cuda`` as a parameter that skips (with the reason) where torch sees no
+    CUDA device: the device tests run on every device present."""
+    import torch
+
+    cuda = pytest.param("cuda", marks=pytest.mark.skipif(
+        not torch.cuda.is_available(), reason=f"no CUDA device (torch {torch.__version__})"))
+    return ["cpu", cuda]
+
+
+@pytest.fixture(params=_present_devices())
+def device(request: pytest.FixtureRequest) -> str:
+    """Each torch device present here (tests/test_devices.py; cuda skips without one)."""
+    return request.param
+
+
 @pytest.fixture
 def mh01() -> Path:
     return require(EUROC_MH01)
