@@ -91,6 +91,31 @@ def test_encoder_runtime_defaults_to_onnx_on_cpu_and_torch_elsewhere() -> None:
         default_encoder_runtime(cpu, "tensorrt")
 
 
+def test_correlation_falls_back_to_torch_without_the_extension(monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    """Where ``avio._cpp`` does not import (no build for this Python), ``auto`` runs the torch
+    correlation and says so; the numbers are the torch backend's."""
+    import avio
+
+    probe = correspondence.cpp_available.__wrapped__  # uncached
+    assert correspondence.correlation_path("cuda") == "torch"
+    monkeypatch.setitem(sys.modules, "avio._cpp", None)  # import fails
+    monkeypatch.delattr(avio, "_cpp", raising=False)
+    assert probe() is False
+    monkeypatch.setattr(correspondence, "cpp_available", probe)
+    assert correspondence.correlation_path("cpu") == "torch"
+    g = torch.Generator().manual_seed(0)
+    pyramid = correspondence.feature_pyramid(torch.randn(2, 8, 16, 16, generator=g), 2)
+    gmap = torch.randn(5, 8, 9, generator=g)
+    edge_patch, edge_dst = torch.arange(5), torch.tensor([1, 1, 0, 1, 0])
+    coords = torch.rand(5, 2, generator=g) * 14
+    with torch.no_grad():
+        auto = correspondence.correlation(gmap, pyramid, edge_patch, edge_dst, coords)
+        ref = correspondence.correlation(gmap, pyramid, edge_patch, edge_dst, coords,
+                                         backend="torch")
+    assert torch.equal(auto, ref)
+
+
 def test_to_device_moves_tensor_fields_and_keeps_the_object_when_there() -> None:
     p = PatchSet(torch.zeros(2, dtype=torch.long), torch.ones(2, 2), torch.ones(2))
     assert to_device(p, "cpu") is p
