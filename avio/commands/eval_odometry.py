@@ -194,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             if "rpe_1m_sim3" in ev:
                 row["rpe_1m_sim3_m"] = ev["rpe_1m_sim3"]["rmse"]
             row["epipolar"] = ev["epipolar"]
+            if "anchoring" in ev:
+                row["anchoring"] = ev["anchoring"]
         if cfg.mode == "vio":
             row.update(init=res["init"], reinitialisations=len(res["reinitialisations"]))
         rows.append(row)
@@ -204,8 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(out, indent=2)
     print(text)
     print("\n| sequence | front end | seed | ATE Sim(3) m | ATE SE(3) m | RPE 1 m | "
-          "epipolar median px | within 1 px | frames/s |", file=sys.stderr)
-    print("|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
+          "epipolar median px | within 1 px | start error kept | frames/s |", file=sys.stderr)
+    print("|---|---|---|---|---|---|---|---|---|---|", file=sys.stderr)
     nan = float("nan")
     for r in rows:
         epi = r.get("epipolar", {})
@@ -213,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{r.get('ate_sim3_m', nan):.4f} | {r.get('ate_se3_m', nan):.4f} | "
               f"{r.get('rpe_1m_sim3_m', nan):.4f} | "
               f"{epi.get('median_px', nan):.3f} | {epi.get('within_1px', nan):.3f} | "
+              f"{r.get('anchoring', {}).get('kept_share', nan):.2f} | "
               f"{r['fps']:.2f} |", file=sys.stderr)
     if len(cfg.seeds) > 1:
         print(f"\n| sequence | front end | median ATE Sim(3) of {len(cfg.seeds)} m | min | max | "

@@ -90,13 +90,13 @@ def _stats(err: np.ndarray, conf: np.ndarray) -> dict:
             "within_3px": float((err < 3).mean()), "confidence_error_spearman": float(rho)}
 
 
-def _inside(gt: GroundTruth, t_ns: np.ndarray) -> np.ndarray:
+def inside_groundtruth(gt: GroundTruth, t_ns: np.ndarray) -> np.ndarray:
     """Which times (bool, like ``t_ns``) lie within the ground truth's time span."""
     return (t_ns >= gt.t_ns[0]) & (t_ns <= gt.t_ns[-1])
 
 
-def _camera_poses(gt: GroundTruth, t_ns: np.ndarray, T_bc: np.ndarray, source: str | Path
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def camera_poses(gt: GroundTruth, t_ns: np.ndarray, T_bc: np.ndarray, source: str | Path
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth camera poses T_wc at times ``t_ns`` (within its span): rotations (N,3,3)
     and centres (N,3)."""
     R_wb, p_wb = interpolate_poses(gt.t_ns, gt.R_wb, gt.p_wb, t_ns, Path(source))
@@ -115,10 +115,10 @@ def epipolar_summary(log: dict[str, np.ndarray], frame_t_ns: np.ndarray, gt: Gro
     src, dst = log["src_id"].astype(np.int64), log["dst_id"].astype(np.int64)
     out: dict = {"matches": int(src.size), "min_baseline_m": min_baseline_m}
     ids = np.unique(np.concatenate([src, dst]))
-    ids = ids[_inside(gt, frame_t_ns[ids])]
+    ids = ids[inside_groundtruth(gt, frame_t_ns[ids])]
     keep = np.isin(src, ids) & np.isin(dst, ids)
     if ids.size:
-        R_wc, p_wc = _camera_poses(gt, frame_t_ns[ids], T_bc, source)
+        R_wc, p_wc = camera_poses(gt, frame_t_ns[ids], T_bc, source)
         pos = np.searchsorted(ids, np.where(keep, src, ids[0]))
         pod = np.searchsorted(ids, np.where(keep, dst, ids[0]))
         keep &= np.linalg.norm(p_wc[pos] - p_wc[pod], axis=1) >= min_baseline_m
@@ -155,11 +155,11 @@ def pair_epipolar(seq: Sequence, frontend: Frontend, gaps: tuple[int, ...] = (1,
     if gt is None:
         raise ArgumentError(f"{seq.path}: no ground truth; the epipolar check needs its poses")
     t_ns = seq.frame_times_ns[:max_frames]
-    ok = _inside(gt, t_ns)
+    ok = inside_groundtruth(gt, t_ns)
     R_wc = np.zeros((len(t_ns), 3, 3))
     p_wc = np.zeros((len(t_ns), 3))
     if ok.any():
-        R_wc[ok], p_wc[ok] = _camera_poses(gt, t_ns[ok], seq.T_bc,
+        R_wc[ok], p_wc[ok] = camera_poses(gt, t_ns[ok], seq.T_bc,
                                            seq.groundtruth_path or seq.path)
     gen = torch.Generator().manual_seed(seed)
     found: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {g: [] for g in gaps}

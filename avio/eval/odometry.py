@@ -8,6 +8,7 @@ import numpy as np
 
 from avio.data.sequence import Sequence
 from avio.errors import EvaluationError
+from avio.eval.anchoring import start_anchoring
 from avio.eval.epipolar import epipolar_summary
 from avio.eval.metrics import ate, rpe
 from avio.eval.trajectory import Trajectory, write_tum
@@ -18,7 +19,8 @@ from avio.io_utils import atomic_write_text
 def evaluate_run(result: dict, seq: Sequence) -> dict | None:
     """ATE (Sim(3) and SE(3); for VIO also SE(3) from the initialisation on, aligned on those
     poses alone) and 1-m RPE of a run against the sequence's ground truth, and the epipolar
-    errors of its matches when they were recorded."""
+    errors of its matches when they were recorded (with depth also how much of their starts'
+    error they keep, :mod:`avio.eval.anchoring`)."""
     if seq.groundtruth is None:
         return None
     gt = Trajectory.from_groundtruth(seq.groundtruth)
@@ -40,6 +42,11 @@ def evaluate_run(result: dict, seq: Sequence) -> dict | None:
     if "edges" in result:
         out["epipolar"] = epipolar_summary(result["edges"], seq.frame_times_ns, seq.groundtruth,
                                            seq.camera.K, seq.T_bc, seq.groundtruth_path)
+        if seq.has_depth:  # synthetic: the true targets, so the error along the line too
+            out["anchoring"] = start_anchoring(result["edges"], seq.frame_times_ns,
+                                               seq.groundtruth, seq.camera.K, seq.T_bc,
+                                               lambda i: seq.frame(i).depth,
+                                               seq.groundtruth_path)
     return out
 
 

@@ -113,7 +113,8 @@ class StepTimes:
 @dataclass
 class EdgeLog:
     """Matches the solver used in the last round of every ``every``-th tracked frame: the
-    tracked frame's id, source frame id and pixel, target frame id and pixel, mean confidence.
+    tracked frame's id, source frame id and pixel, target frame id and pixel, the start the
+    match was predicted from (the reprojection through the estimate), mean confidence.
     Edges into the tracked frame itself are its fresh matches; the others have been refined
     over earlier frames' rounds."""
 
@@ -123,11 +124,12 @@ class EdgeLog:
     src_uv: list[np.ndarray] = field(default_factory=list)
     dst_id: list[np.ndarray] = field(default_factory=list)
     dst_uv: list[np.ndarray] = field(default_factory=list)
+    start_uv: list[np.ndarray] = field(default_factory=list)
     confidence: list[np.ndarray] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything recorded, concatenated (empty arrays when nothing was)."""
-        shapes = {"src_uv": (0, 2), "dst_uv": (0, 2)}
+        shapes = {"src_uv": (0, 2), "dst_uv": (0, 2), "start_uv": (0, 2)}
         return {f.name: np.concatenate(v) if (v := getattr(self, f.name))
                 else np.zeros(shapes.get(f.name, (0,)))
                 for f in dataclasses.fields(self) if f.name != "every"}
@@ -360,6 +362,7 @@ class VisualOdometry:
         log.src_uv.append(self.graph.patch_uv[patch].float().numpy())
         log.dst_id.append(edges.dst_id.int().numpy())
         log.dst_uv.append(pred.target_uv.float().numpy())
+        log.start_uv.append(pred.init_uv.float().numpy())
         log.confidence.append(pred.confidence.float().mean(-1).numpy())
 
     def _robust_weight(self, flow: torch.Tensor) -> torch.Tensor:
