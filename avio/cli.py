@@ -134,8 +134,8 @@ def add_learned_frontend_args(parser: argparse.ArgumentParser, iterations_help: 
                              "Runtime, about 2x faster on a CPU; torch on --device cuda)")
     parser.add_argument("--edge-reuse-px", type=float, default=None,
                         help="learned: keep an edge's correlation while its start moves at most "
-                             "this many pixels (default: 2 with --mode vio, 0 with --mode vo; 0 "
-                             "recomputes every edge each frame)")
+                             "this many pixels (default 0: every edge is read afresh each frame; "
+                             "2 is ~1.2x faster on MH_01 and less accurate, docs/speed.md)")
     parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                         help="learned: the per-edge networks' float type (default %(default)s: "
                              "bfloat16 where the CPU computes it natively or the GPU supports "

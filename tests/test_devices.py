@@ -130,8 +130,9 @@ def test_learned_frontend_on_device_matches_the_cpu_default(device: str,
     CPU default (ONNX Runtime encoder, C++ correlation): targets within 2e-3 px, confidences
     within 1e-4; the results come back on the CPU in the starts' dtype."""
     a, b = _shifted_frames()
-    ref = LearnedFrontend()
-    fe = LearnedFrontend(net=copy.deepcopy(ref.net), encoder_runtime="torch", device=device)
+    ref = LearnedFrontend(edge_reuse_px=2.0)  # the edge cache on: its device path too
+    fe = LearnedFrontend(net=copy.deepcopy(ref.net), encoder_runtime="torch", edge_reuse_px=2.0,
+                         device=device)
     assert fe.encoder_runtime == "torch" and ref.encoder_runtime == "onnx"
     for f in (ref, fe):
         f.add_frame(0, a)

@@ -81,7 +81,7 @@ def test_run_sequence_vo_mode_keeps_visual_odometry(short_seq: Path, tmp_path: P
     from avio.vio.visual_odometry import VoConfig
 
     with open_sequence(short_seq, start=40) as seq:
-        fe = make_frontend("learned", mode="vo")  # no edge reuse in VO by default
+        fe = make_frontend("learned")  # no edge reuse by default
         ref = run_visual_odometry(seq, fe, VoConfig(), 25, progress=False)
     assert np.allclose(read_tum(out / "trajectory.txt").p_wb, ref["p_wb"], atol=1e-6)
 

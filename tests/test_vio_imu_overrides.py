@@ -38,7 +38,7 @@ def test_default_imu_knobs_double_the_white_noise_and_hold_samples_centered() ->
 def test_noise_scales_and_gravity_reach_the_gtsam_params() -> None:
     cfg = config_from_dict({"imu_noise_scale": 3.0, "imu_walk_scale": 10.0, "gravity": 9.8066},
                            VioConfig)
-    vio = VisualInertialOdometry(make_frontend("klt", mode="vio"),
+    vio = VisualInertialOdometry(make_frontend("klt"),
                                  np.array([200.0, 200.0, 188.0, 120.0]), np.eye(4), (376, 240),
                                  NOISE, cfg)
     noise = vio.imu_cfg.noise

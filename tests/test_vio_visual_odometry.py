@@ -102,7 +102,7 @@ def test_real_front_ends_track_the_room(room: Path, name: str, bound_m: float) -
     front-end defaults, which this test used by mistake before, seed 0 gave 0.028 m.)"""
     torch.set_num_threads(1)
     with open_sequence(room) as seq:
-        result = run_visual_odometry(seq, make_frontend(name, mode="vo"), VoConfig(),
+        result = run_visual_odometry(seq, make_frontend(name), VoConfig(),
                                      progress=False)
         ev = evaluate_run(result, seq)
     assert np.isfinite(result["p_wb"]).all()

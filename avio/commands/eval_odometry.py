@@ -50,7 +50,7 @@ class OdometryEvalConfig:
     input_size: tuple[int, int] | None = None  # learned: largest image it sees (W, H)
     # learned: what runs the encoder (None: onnx on the CPU, torch on cuda)
     encoder_runtime: Literal["onnx", "torch"] | None = None
-    edge_reuse_px: float | None = None  # learned: None = the mode's default (vio 2 px, vo 0)
+    edge_reuse_px: float | None = None  # learned: None = the default (0: read every edge afresh)
     precision: Literal["auto", "fp32", "bf16"] = "auto"  # learned: per-edge networks' float type
     skip_flow_frac: float | None = None  # vio: None = VioConfig's default (frames left out)
     start: int = 0  # first frame of every sequence
@@ -170,8 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                                input_size=cfg.input_size if learned else None,
                                encoder_runtime=cfg.encoder_runtime,
                                edge_reuse_px=cfg.edge_reuse_px if learned else None,
-                               mode=cfg.mode, precision=cfg.precision,
-                               device=cfg.device)
+                               precision=cfg.precision, device=cfg.device)
             if cfg.mode == "vio":
                 skip = {} if cfg.skip_flow_frac is None else {"skip_flow_frac": cfg.skip_flow_frac}
                 vcfg = VioConfig(tracking=dataclasses.replace(config, max_keyframe_gap=3),

@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     config = build_config(args)
     frontend = make_frontend(args.frontend, args.weights, args.iterations,
                              input_size=args.input_size, encoder_runtime=args.encoder_runtime,
-                             edge_reuse_px=args.edge_reuse_px, mode=args.mode,
+                             edge_reuse_px=args.edge_reuse_px,
                              precision=args.precision, device=args.device)
     bias_net = BiasNet.load(args.bias_weights).to(args.device) if args.bias_weights else None
     learner, switches, before = None, None, None

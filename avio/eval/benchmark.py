@@ -125,7 +125,7 @@ def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: i
         generate_sequence(tmp / "seq", seconds=(40 + frames) / 20 + 0.2, seed=11, width=width,
                           height=height, progress=False)
         with open_sequence(tmp / "seq", start=40) as seq:
-            fe = make_frontend(frontend, input_size=input_size, mode="vo")
+            fe = make_frontend(frontend, input_size=input_size)
             res = run_visual_odometry(seq, fe, max_frames=frames, progress=False)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -306,7 +306,7 @@ def run_trial(trial: Trial) -> dict:
     m = METHODS[trial.method]
     if m.peer is not None:
         return run_peer_trial(trial)
-    frontend = make_frontend(m.frontend, mode=m.mode, device=trial.device)
+    frontend = make_frontend(m.frontend, device=trial.device)
     config = trial.tracking_config()
     with open_sequence(trial.path) as seq:
         if m.mode == "vio":

@@ -36,10 +36,13 @@ CONF_EPS = 1e-4
 # "onnx": the encoder under ONNX Runtime (about 2x faster on a CPU, same numbers to ~2e-6);
 # "torch": the torch module itself
 ENCODER_RUNTIMES = ("onnx", "torch")
-# an edge whose start moved at most this many full-resolution pixels (per axis) since its
-# correlation was computed keeps that correlation: 76 % of the edges on MH_01, where most of
-# the rest are new (edges into the new frame, edges of its new patches); docs/speed.md
-DEFAULT_EDGE_REUSE_PX = 2.0
+# Every edge's correlation is read afresh on every call by default (0). With a tolerance, an
+# edge whose start moved at most that many full-resolution pixels (per axis) since its
+# correlation was read keeps it: 76 % of the edges on MH_01 at 2 px, 1.2x the frames/s. But
+# one read of the predictor keeps about half of its start's error along the epipolar line
+# (avio.eval.anchoring), and a kept correlation freezes that share: at 2 px the held-out
+# synthetic rows' SE(3) ATE is 1.36x the default's (docs/speed.md, fourteenth round).
+DEFAULT_EDGE_REUSE_PX = 0.0
 
 
 def default_encoder_runtime(device: torch.device, runtime: str | None) -> str:
@@ -54,13 +57,6 @@ def default_encoder_runtime(device: torch.device, runtime: str | None) -> str:
         raise ConfigError(f"the ONNX Runtime encoder runs on the CPU only; on {device} use "
                           "--encoder-runtime torch (the default there)")
     return runtime
-
-
-def default_edge_reuse_px(mode: str) -> float:
-    """The edge reuse of a tracking mode: on for VIO, off for visual-only odometry, which has
-    no IMU to absorb the reused edges' staleness (MH_01 Sim(3), seeds 0 and 1: 0.056 / 0.054 m
-    with 2 px against 0.017 / 0.018 m with none; VIO: 0.012 m either way)."""
-    return DEFAULT_EDGE_REUSE_PX if mode == "vio" else 0.0
 
 
 class FeatureStore:

@@ -38,7 +38,7 @@ from avio.data.sequence import Sequence, open_sequence
 from avio.data.trajectory import write_tum
 from avio.errors import AvioError, ConfigError, DataError
 from avio.frontend.edges import Frontend
-from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
+from avio.frontend.learned import LearnedFrontend
 from avio.frontend.refined import RefinedFrontend
 from avio.frontend.replay_samples import refiner_samples
 from avio.io_utils import atomic_write_text
@@ -198,8 +198,7 @@ def track_once(seq: Sequence, pred: Predictors, cfg: AdaptConfig, bias_in_ba: bo
     of it (None without ``measure``). ``wrap_frontend`` and ``bias_source`` (with
     ``bias_in_ba``) replace the predictors' outputs: the ceilings. ``on_frame`` listens to
     every tracked frame."""
-    frontend = LearnedFrontend(net=pred.net, edge_reuse_px=default_edge_reuse_px(cfg.mode),
-                               device=pred.device)
+    frontend = LearnedFrontend(net=pred.net, device=pred.device)
     if pred.refiner is not None:
         frontend = RefinedFrontend(frontend, pred.refiner)
     if wrap_frontend is not None:

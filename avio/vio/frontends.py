@@ -18,23 +18,23 @@ FRONTENDS = ("learned", "klt")
 def make_frontend(name: str, weights: str | Path | None = None, iterations: int = 1,
                   seq: Sequence | None = None,
                   input_size: tuple[int, int] | None = None, encoder_runtime: str | None = None,
-                  edge_reuse_px: float | None = None, mode: str = "vio",
-                  precision: str = "auto", device: str = "cpu") -> Frontend:
+                  edge_reuse_px: float | None = None, precision: str = "auto",
+                  device: str = "cpu") -> Frontend:
     """The front end called ``name``: ``learned`` (shipped or given weights, at most
     ``input_size`` pixels seen by the network, its encoder run by ``encoder_runtime`` (None:
     ONNX Runtime on the CPU, the torch module elsewhere), its torch work on ``device``, an
     edge's correlation reused while its start moves at most ``edge_reuse_px``, None: the
-    default of ``mode``), ``klt``, or ``oracle`` (exact matches from the ground truth of
-    ``seq``, synthetic data only). ``precision``: the learned front end's per-edge networks in
-    bfloat16 or float32 (``auto``: bfloat16 where the CPU has it natively;
+    default, 0: read afresh every call), ``klt``, or ``oracle`` (exact matches from the ground
+    truth of ``seq``, synthetic data only). ``precision``: the learned front end's per-edge
+    networks in bfloat16 or float32 (``auto``: bfloat16 where the CPU has it natively;
     avio.frontend.precision). KLT runs on the CPU whatever ``device`` says (OpenCV).
 
-    The reuse is on by default for VIO only (``default_edge_reuse_px``). Each front end is
-    imported when chosen: only the chosen one's dependencies load (ONNX Runtime, OpenCV)."""
+    Each front end is imported when chosen: only the chosen one's dependencies load (ONNX
+    Runtime, OpenCV)."""
     if name == "learned":
-        from avio.frontend.learned import LearnedFrontend, default_edge_reuse_px
+        from avio.frontend.learned import DEFAULT_EDGE_REUSE_PX, LearnedFrontend
 
-        reuse = default_edge_reuse_px(mode) if edge_reuse_px is None else edge_reuse_px
+        reuse = DEFAULT_EDGE_REUSE_PX if edge_reuse_px is None else edge_reuse_px
         return LearnedFrontend(weights=weights, iterations=iterations, max_input_size=input_size,
                                encoder_runtime=encoder_runtime, edge_reuse_px=reuse,
                                precision=precision, device=device)

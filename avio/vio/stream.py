@@ -219,7 +219,7 @@ class StreamingVio:
         calibration = read_camera_calibration(calib_path, camera_model)
         noise_path = Path(imu_calib) if imu_calib is not None else find_imu_noise(None, calib_path)
         noise = read_imu_noise(noise_path) if noise_path is not None else ImuNoise()
-        fe = make_frontend(frontend, mode="vio") if isinstance(frontend, str) else frontend
+        fe = make_frontend(frontend) if isinstance(frontend, str) else frontend
         return cls.build(fe, Undistorter(calibration, resize), calibration.T_bc, noise, config,
                          on_result, bias_net=bias_net)
 
