@@ -28,6 +28,7 @@ from avio.frontend.edges import EdgeSet, PatchSet
 from avio.frontend.onnx_encoder import OnnxEncoder
 from avio.frontend.precision import LowPrecisionCopy, resolve_precision
 from avio.learning.checkpoint import default_weights_path, load_frontend
+from avio.learning.correspondence import bf16_correlation_available, correlation_bf16, pair_words
 from avio.learning.encoder import STRIDE, normalize_image
 from avio.learning.frontend_net import FrameFeatures, FrontendNet
 from avio.learning.patchify import gradient_score, select_centers
@@ -63,12 +64,16 @@ class FeatureStore:
     """Encoded frames in preallocated slots: a window's features are read in place, with no
     per-call copy (stacking ten frames' pyramids cost ~15 ms a call)."""
 
-    def __init__(self, capacity: int = 16) -> None:
+    def __init__(self, capacity: int = 16, pair_words: bool = False) -> None:
         self.capacity = capacity
         self.slot: dict[int, int] = {}
         self.score: dict[int, torch.Tensor] = {}
         self.pyramid: list[torch.Tensor] = []
         self.context: torch.Tensor | None = None
+        # with pair_words, each level also as bfloat16 channel-pair words (C/2,h,w), what the
+        # bfloat16 correlation reads (avio.learning.correspondence.pair_words)
+        self.pair_words = pair_words
+        self.words: list[torch.Tensor] = []
 
     def __len__(self) -> int:
         return len(self.slot)
@@ -86,6 +91,9 @@ class FeatureStore:
                 raise ArgumentError("frame features differ in shape from the stored frames")
             self.pyramid = [p.new_empty((self.capacity, *p.shape)) for p in pyramid]
             self.context = context.new_empty((self.capacity, *context.shape))
+            if self.pair_words:
+                self.words = [p.new_empty((self.capacity, p.shape[0] // 2, *p.shape[1:]),
+                                          dtype=torch.int32) for p in pyramid]
         slot = self.slot.get(frame_id)
         if slot is None:
             used = set(self.slot.values())
@@ -94,12 +102,15 @@ class FeatureStore:
                 self._grow()
         for level, p in zip(self.pyramid, pyramid, strict=True):
             level[slot] = p
+        for level, p in zip(self.words, pyramid, strict=False):
+            level[slot] = pair_words(p, 0)
         self.context[slot] = context
         self.slot[frame_id], self.score[frame_id] = slot, score
 
     def _grow(self) -> None:
         """Double the capacity, keeping the stored frames in their slots."""
         self.pyramid = [torch.cat([p, torch.empty_like(p)]) for p in self.pyramid]
+        self.words = [torch.cat([p, torch.empty_like(p)]) for p in self.words]
         self.context = torch.cat([self.context, torch.empty_like(self.context)])
         self.capacity *= 2
 
@@ -200,7 +211,11 @@ class LearnedFrontend:
         if image_size is not None:
             self._set_image_size(tuple(image_size))
         self.iterations = iterations
-        self.store = FeatureStore()
+        # a bfloat16 front end on a CPU with native bfloat16 also reads its correlation in
+        # bfloat16 (1.6x faster than float32, then rounded anyway: docs/speed.md, fifteenth round)
+        self._bf16_corr = (self._low is not None and is_cpu(self.device)
+                           and bf16_correlation_available())
+        self.store = FeatureStore(pair_words=self._bf16_corr)
         # per frame id: (patch centres (n,2) feature px, their matching patches, context)
         self._patch_cache: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
@@ -356,13 +371,27 @@ class LearnedFrontend:
         out."""
         if self._low is None:
             return self.net.embed_edges(feats, gmap, ctx, edge_patch, dst, coords)
-        corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, coords)
-        n, pad = corr.shape[0], _bucket_pad(corr.shape[0])
-        dtype = self._low.dtype
-        corr = torch.cat([corr.to(dtype), corr.new_zeros((pad, corr.shape[1]), dtype=dtype)])
-        c = ctx[edge_patch]
-        c = torch.cat([c.to(dtype), c.new_zeros((pad, c.shape[1]), dtype=dtype)])
-        return self._low.get().embed(corr, c)[:n].float()
+        return self._low_embed(feats, gmap, ctx, edge_patch, dst, coords)[:len(edge_patch)].float()
+
+    def _low_embed(self, feats: FrameFeatures, gmap: torch.Tensor, ctx: torch.Tensor,
+                   edge_patch: torch.Tensor, dst: torch.Tensor, coords: torch.Tensor
+                   ) -> torch.Tensor:
+        """The edges' own features in the low precision, padded to the bucket (the padding
+        rows are of no edge): ``CorrespondencePredictor.embed`` with its context layer run once
+        per patch rather than per edge (the same rows)."""
+        low, dtype = self._low.get(), self._low.dtype
+        n, pad = edge_patch.shape[0], _bucket_pad(edge_patch.shape[0])
+        cfg = self.net.config
+        if self._bf16_corr:
+            corr = torch.empty((n + pad, cfg.corr_dim), dtype=dtype)
+            corr[n:] = 0
+            correlation_bf16(pair_words(gmap, 1), self.store.words, edge_patch, dst, coords,
+                             cfg.corr_radius, cfg.patch_radius, out=corr)
+        else:
+            corr = self.net.edge_correlation(feats, gmap, edge_patch, dst, coords)
+            corr = torch.cat([corr.to(dtype), corr.new_zeros((pad, corr.shape[1]), dtype=dtype)])
+        rows = torch.cat([edge_patch, edge_patch.new_zeros(pad)])
+        return low.norm(low.context(ctx.to(dtype)).index_select(0, rows) + low.corr_mlp(corr))
 
     def _refine(self, x: torch.Tensor, pf: torch.Tensor, edge_patch: torch.Tensor,
                 dst: torch.Tensor, rank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -370,14 +399,24 @@ class LearnedFrontend:
         out."""
         if self._low is None:
             return self.net.refine_edges(x, pf, edge_patch, dst, rank)
+        pad = _bucket_pad(x.shape[0])
+        x = torch.cat([x.to(self._low.dtype), x.new_zeros((pad, x.shape[1]),
+                                                          dtype=self._low.dtype)])
+        return self._low_refine(x, pf, edge_patch, dst, rank)
+
+    def _low_refine(self, x: torch.Tensor, pf: torch.Tensor, edge_patch: torch.Tensor,
+                    dst: torch.Tensor, rank: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_refine` of low-precision features ``x`` padded to the bucket: the padding
+        edges get one patch of their own, one frame pair and no neighbours, so no real edge
+        sees them."""
         src, dst_rank = self.net.edge_frames(pf, edge_patch, dst, rank)
-        n, pad = x.shape[0], _bucket_pad(x.shape[0])
-        if pad:  # padding edges: one patch of their own, one frame pair, no neighbours
+        n = edge_patch.shape[0]
+        pad = x.shape[0] - n
+        if pad:
             fill = lambda t, v: torch.cat([t, t.new_full((pad,), v)])  # noqa: E731
-            x = torch.cat([x, x.new_zeros((pad, x.shape[1]))])
             edge_patch = fill(edge_patch, int(edge_patch.max()) + 1)
             src, dst_rank = fill(src, int(src.max()) + 1), fill(dst_rank, int(dst_rank.max()) + 3)
-        delta, conf = self._low.get().refine(x.to(self._low.dtype), edge_patch, src, dst_rank)
+        delta, conf = self._low.get().refine(x, edge_patch, src, dst_rank)
         return delta[:n].float(), conf[:n].float()
 
     def _slots(self, patches: PatchSet, edge_dst: torch.Tensor
@@ -423,8 +462,8 @@ class LearnedFrontend:
                         delta, conf = self.net.predict(feats, gmap, ctx, pf, edge_patch_d, dst,
                                                        coords, rank)
                     else:
-                        delta, conf = self._refine(
-                            self._embed(feats, gmap, ctx, edge_patch_d, dst, coords), pf,
+                        delta, conf = self._low_refine(
+                            self._low_embed(feats, gmap, ctx, edge_patch_d, dst, coords), pf,
                             edge_patch_d, dst, rank)
                     coords = coords + delta
         conf = conf.clamp(CONF_EPS, 1 - CONF_EPS)

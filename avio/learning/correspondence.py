@@ -102,6 +102,50 @@ def _correlation_cpp(gmap: torch.Tensor, pyramid: list[torch.Tensor], edge_patch
     return torch.from_numpy(out)
 
 
+def pair_words(t: torch.Tensor, dim: int = 1) -> torch.Tensor:
+    """``t`` rounded to bfloat16 with its channel axis ``dim`` (even length C) folded into C/2
+    int32 words, channel 2c in each word's low half: the layout of
+    :func:`correlation_bf16` (``cpp_factors/include/avio_cpp/correlation_bf16.hpp``)."""
+    c = t.shape[dim]
+    if c % 2:
+        raise ConfigError(f"bfloat16 channel pairs need an even channel count, got {c}")
+    b = t.to(torch.bfloat16)
+    b = b.reshape(*t.shape[:dim], c // 2, 2, *t.shape[dim + 1:]).movedim(dim + 1, -1)
+    shape = b.shape[:-1]
+    return b.contiguous().view(-1).view(torch.int32).view(shape)
+
+
+def bf16_correlation_available() -> bool:
+    """Whether the C++ bfloat16 correlation runs natively here (AVX-512 BF16): only then does
+    the bfloat16 front end read its correlation in bfloat16."""
+    if not cpp_available():
+        return False
+    from avio import _cpp
+
+    return hasattr(_cpp, "correlation_bf16") and bool(_cpp.correlation_bf16_native())
+
+
+def correlation_bf16(gmap_words: torch.Tensor, pyramid_words: list[torch.Tensor],
+                     edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor,
+                     radius: int = 3, patch_radius: int = 1, out: torch.Tensor | None = None
+                     ) -> torch.Tensor:
+    """:func:`correlation` on bfloat16 features (:func:`pair_words` of ``gmap`` and of every
+    level), as bfloat16 rows (E, dim): into ``out``'s first E rows where given (a padded batch
+    the caller zeroed past E), else a new tensor. The products are exact and summed in float32;
+    only the rounding of the inputs and of the output differ from the float32 kernel. CPU,
+    no autograd; the C++ kernel, as many threads as torch uses."""
+    from avio import _cpp
+
+    if out is None:
+        dim = len(pyramid_words) * (2 * patch_radius + 1) ** 2 * (2 * radius + 1) ** 2
+        out = torch.empty((edge_patch.numel(), dim), dtype=torch.bfloat16)
+    _cpp.correlation_bf16(gmap_words.numpy(), [w.numpy() for w in pyramid_words],
+                          edge_patch.contiguous().numpy(), edge_dst.contiguous().numpy(),
+                          coords.detach().float().contiguous().numpy(), radius, patch_radius,
+                          torch.get_num_threads(), True, out.view(torch.int16).numpy())
+    return out[:edge_patch.numel()]
+
+
 def _correlation_torch(gmap: torch.Tensor, pyramid: list[torch.Tensor],
                        edge_patch: torch.Tensor, edge_dst: torch.Tensor, coords: torch.Tensor,
                        radius: int = 3, patch_radius: int = 1) -> torch.Tensor:

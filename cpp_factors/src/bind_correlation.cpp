@@ -3,11 +3,14 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <optional>
+
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 #include "avio_cpp/correlation.hpp"
+#include "avio_cpp/correlation_bf16.hpp"
 #include "bindings.hpp"
 
 namespace py = pybind11;
@@ -62,6 +65,56 @@ FArr correlation(const FArr& gmap, const std::vector<FArr>& pyramid, const IArr&
   return out;
 }
 
+// bfloat16 pairs travel as int32 words and bfloat16 rows as int16 (numpy has no bfloat16):
+// torch views of the same memory. No forcecast: a converted copy would hide a layout mistake.
+using WArr = py::array_t<int32_t, py::array::c_style>;
+using HArr = py::array_t<int16_t, py::array::c_style>;
+
+HArr correlation_bf16(const WArr& gmap, const std::vector<WArr>& pyramid, const IArr& edge_patch,
+                      const IArr& edge_dst, const FArr& coords, int radius, int patch_radius,
+                      int n_threads, bool simd, std::optional<HArr> out) {
+  if (gmap.ndim() != 3) bad("gmap must be (P, C/2, K) channel-pair words");
+  const int64_t K = int64_t(2 * patch_radius + 1) * (2 * patch_radius + 1);
+  if (radius < 0 || patch_radius < 0) bad("radius and patch_radius must be >= 0");
+  if (gmap.shape(2) != K) bad("gmap's last dimension is not (2 patch_radius + 1)^2");
+  if (edge_patch.ndim() != 1 || edge_dst.ndim() != 1 ||
+      edge_dst.shape(0) != edge_patch.shape(0)) {
+    bad("edge_patch and edge_dst must be (E,)");
+  }
+  const int64_t E = edge_patch.shape(0);
+  if (coords.ndim() != 2 || coords.shape(0) != E || coords.shape(1) != 2) {
+    bad("coords must be (E, 2)");
+  }
+  avio::CorrelationInputBf16 in;
+  in.gmap = reinterpret_cast<const uint32_t*>(gmap.data());
+  in.patches = gmap.shape(0);
+  in.pairs = gmap.shape(1);
+  for (const WArr& fl : pyramid) {
+    if (fl.ndim() != 4) bad("every pyramid level must be (F, C/2, h, w) channel-pair words");
+    in.levels.push_back({reinterpret_cast<const uint32_t*>(fl.data()), fl.shape(0), fl.shape(1),
+                         fl.shape(2), fl.shape(3)});
+  }
+  in.edge_patch = edge_patch.data();
+  in.edge_dst = edge_dst.data();
+  in.coords = coords.data();
+  in.edges = E;
+  in.radius = radius;
+  in.patch_radius = patch_radius;
+  avio::check_correlation_input(in);
+  const int64_t dim =
+      avio::correlation_dim(static_cast<int>(in.levels.size()), radius, patch_radius);
+  HArr result = out ? *out : HArr({E, dim});
+  if (result.ndim() != 2 || result.shape(0) < E || result.shape(1) != dim) {
+    bad("out must be (>= E, " + std::to_string(dim) + ") int16");
+  }
+  uint16_t* o = reinterpret_cast<uint16_t*>(result.mutable_data());
+  {
+    py::gil_scoped_release release;
+    avio::correlation_bf16(in, o, n_threads, simd);
+  }
+  return result;
+}
+
 }  // namespace
 
 void register_correlation(py::module_& m) {
@@ -72,4 +125,13 @@ void register_correlation(py::module_& m) {
         "(P, C, K) with an NCHW float32 pyramid around coords (E, 2) (level-0 feature pixels)\n"
         "in frames edge_dst; the same numbers as avio.learning.correspondence's torch path.\n"
         "simd=False forces the baseline instruction set (for tests).");
+  m.def("correlation_bf16", &correlation_bf16, py::arg("gmap"), py::arg("pyramid"),
+        py::arg("edge_patch"), py::arg("edge_dst"), py::arg("coords"), py::arg("radius") = 3,
+        py::arg("patch_radius") = 1, py::arg("n_threads") = 1, py::arg("simd") = true,
+        py::arg("out") = py::none(),
+        "The correlation on bfloat16 features: gmap (P, C/2, K) and levels (F, C/2, h, w) of\n"
+        "int32 channel-pair words (channel 2c in the low half), rows (E, dim) as int16\n"
+        "bfloat16 bits, written into out's first E rows where given (else a new array).");
+  m.def("correlation_bf16_native", &avio::correlation_bf16_native,
+        "Whether this CPU runs correlation_bf16's vector path (AVX-512 BF16).");
 }

@@ -225,23 +225,25 @@ AVIO_CORR_INLINE void edge_level8(const float* g, int64_t C, int pr, const float
 #define AVIO_CORR_VECTOR 0
 #endif
 
-/// Copies `rows` rows of N floats for each of C channels (fixed N: inlined moves, no calls).
-template <int N>
-AVIO_CORR_INLINE void copy_rows_n(const float* src, int64_t cs, int64_t rs, float* dst,
-                                  int64_t dcs, int64_t drs, int64_t C, int64_t rows) {
+/// Copies `rows` rows of N elements for each of C channels (fixed N: inlined moves, no calls).
+template <int N, class T>
+AVIO_CORR_INLINE void copy_rows_n(const T* src, int64_t cs, int64_t rs, T* dst, int64_t dcs,
+                                  int64_t drs, int64_t C, int64_t rows) {
   for (int64_t c = 0; c < C; ++c) {
     for (int64_t i = 0; i < rows; ++i) {
-      std::memcpy(dst + c * dcs + i * drs, src + c * cs + i * rs, N * sizeof(float));
+      std::memcpy(dst + c * dcs + i * drs, src + c * cs + i * rs, N * sizeof(T));
     }
   }
 }
 
-/// Copies `rows` rows of `len` floats for each of C channels between strided layouts.
-AVIO_CORR_INLINE void copy_rows(const float* src, int64_t cs, int64_t rs, float* dst,
-                                int64_t dcs, int64_t drs, int64_t C, int64_t rows, int64_t len) {
+/// Copies `rows` rows of `len` elements (float, or the bf16 pairs of correlation_bf16.hpp) for
+/// each of C channels between strided layouts.
+template <class T>
+AVIO_CORR_INLINE void copy_rows(const T* src, int64_t cs, int64_t rs, T* dst, int64_t dcs,
+                                int64_t drs, int64_t C, int64_t rows, int64_t len) {
   switch (len) {
 #define AVIO_CORR_COPY_CASE(N) \
-  case N: return copy_rows_n<N>(src, cs, rs, dst, dcs, drs, C, rows);
+  case N: return copy_rows_n<N, T>(src, cs, rs, dst, dcs, drs, C, rows);
     AVIO_CORR_COPY_CASE(1) AVIO_CORR_COPY_CASE(2) AVIO_CORR_COPY_CASE(3) AVIO_CORR_COPY_CASE(4)
     AVIO_CORR_COPY_CASE(5) AVIO_CORR_COPY_CASE(6) AVIO_CORR_COPY_CASE(7) AVIO_CORR_COPY_CASE(8)
     AVIO_CORR_COPY_CASE(9) AVIO_CORR_COPY_CASE(10) AVIO_CORR_COPY_CASE(11)
@@ -254,6 +256,42 @@ AVIO_CORR_INLINE void copy_rows(const float* src, int64_t cs, int64_t rs, float*
         }
       }
   }
+}
+
+/// Runs `range(order, begin, end, scratch)` over all edges sorted by target frame (one frame's
+/// maps stay in cache), on up to `n_threads` threads that take chunks of 64 edges from a shared
+/// counter (a core busy with other work just takes fewer chunks). `make_scratch()` gives one
+/// worker's scratch memory.
+template <class MakeScratch, class Range>
+void for_edge_chunks(int64_t edges, const int64_t* edge_dst, int64_t n_frames, int n_threads,
+                     MakeScratch make_scratch, Range range) {
+  std::vector<int64_t> start(n_frames + 1, 0), order(edges);
+  for (int64_t e = 0; e < edges; ++e) ++start[edge_dst[e] + 1];
+  for (int64_t f = 0; f < n_frames; ++f) start[f + 1] += start[f];
+  for (int64_t e = 0; e < edges; ++e) order[start[edge_dst[e]]++] = e;
+  const int64_t chunk = 64;
+  const int64_t threads =
+      std::max<int64_t>(1, std::min<int64_t>(n_threads, (edges + chunk - 1) / chunk));
+  if (threads == 1) {
+    auto sc = make_scratch();
+    range(order.data(), 0, edges, sc);
+    return;
+  }
+  std::atomic<int64_t> next{0};
+  auto work = [&]() {
+    auto sc = make_scratch();
+    for (int64_t b = next.fetch_add(chunk); b < edges; b = next.fetch_add(chunk)) {
+      range(order.data(), b, std::min(edges, b + chunk), sc);
+    }
+  };
+  std::vector<std::thread> pool;
+  pool.reserve(threads - 1);
+  try {
+    for (int64_t t = 1; t < threads; ++t) pool.emplace_back(work);
+  } catch (...) {  // could not start a thread: the ones running (and this one) finish the work
+  }
+  work();
+  for (std::thread& th : pool) th.join();
 }
 
 /// One edge and level: the radius-3 vector path where VW > 0, else the generic one.
@@ -399,13 +437,6 @@ inline void correlation(const CorrelationInput& in, float* out, int n_threads = 
                         bool allow_simd = true) {
   check_correlation_input(in);
   if (in.edges == 0) return;
-  // Counting sort of the edges by target frame: one frame's maps stay in cache.
-  const int64_t n_frames = in.levels[0].frames;
-  std::vector<int64_t> start(n_frames + 1, 0), order(in.edges);
-  for (int64_t e = 0; e < in.edges; ++e) ++start[in.edge_dst[e] + 1];
-  for (int64_t f = 0; f < n_frames; ++f) start[f + 1] += start[f];
-  for (int64_t e = 0; e < in.edges; ++e) order[start[in.edge_dst[e]]++] = e;
-
   const corr_detail::RangeFn fn = corr_detail::pick_kernel(allow_simd);
   const int s1 = 2 * (in.radius + in.patch_radius) + 2, s = 2 * in.radius + 2;
   const int k = (2 * in.patch_radius + 1) * (2 * in.patch_radius + 1);
@@ -415,31 +446,11 @@ inline void correlation(const CorrelationInput& in, float* out, int n_threads = 
     sc.acc.assign(static_cast<size_t>(k) * s * s + 8, 0.0f);
     return sc;
   };
-  // Threads take chunks of the sorted edges from a shared counter (a core busy with other work
-  // just takes fewer chunks).
-  const int64_t chunk = 64;
-  const int64_t threads = std::max<int64_t>(
-      1, std::min<int64_t>(n_threads, (in.edges + chunk - 1) / chunk));
-  if (threads == 1) {
-    corr_detail::Scratch sc = make_scratch();
-    fn(in, order.data(), 0, in.edges, out, sc);
-    return;
-  }
-  std::atomic<int64_t> next{0};
-  auto work = [&]() {
-    corr_detail::Scratch sc = make_scratch();
-    for (int64_t b = next.fetch_add(chunk); b < in.edges; b = next.fetch_add(chunk)) {
-      fn(in, order.data(), b, std::min(in.edges, b + chunk), out, sc);
-    }
-  };
-  std::vector<std::thread> pool;
-  pool.reserve(threads - 1);
-  try {
-    for (int64_t t = 1; t < threads; ++t) pool.emplace_back(work);
-  } catch (...) {  // could not start a thread: the ones running (and this one) finish the work
-  }
-  work();
-  for (std::thread& th : pool) th.join();
+  corr_detail::for_edge_chunks(
+      in.edges, in.edge_dst, in.levels[0].frames, n_threads, make_scratch,
+      [&](const int64_t* order, int64_t begin, int64_t end, corr_detail::Scratch& sc) {
+        fn(in, order, begin, end, out, sc);
+      });
 }
 
 }  // namespace avio
