@@ -23,6 +23,13 @@ from avio.eval.imu_bias import time_preintegration
 from avio.eval.solver_compare import compare_window
 from avio.eval.synthetic_windows import PRESETS, make_synthetic_window
 from avio.learning.bias_net import BiasNet
+from avio.learning.correspondence import (
+    bf16_correlation_available,
+    correlation,
+    correlation_bf16,
+    feature_pyramid,
+    pair_words,
+)
 from avio.learning.frontend_net import FrontendNet
 from avio.learning.frontend_net import preset as frontend_preset
 from avio.learning.imu_loss import OnlineBiasLearner
@@ -136,7 +143,38 @@ def bench_tracking(frontend: str, width: int = 752, height: int = 480, frames: i
             "edges_per_round": res["timing"]["mean_edges_per_round"], **timing}
 
 
+def bench_correlation(edges: int = 4800, frames: int = 12, channels: int = 64,
+                      size: tuple[int, int] = (94, 60), repeats: int = 20) -> dict:
+    """The front end's correlation on random edges (MH_01's round: ~4,800 edges into a
+    10-12 frame window of 94x60 feature maps): the float32 C++ kernel and, where the CPU has
+    AVX-512 BF16, the bfloat16 one, on 1 and 2 threads."""
+    g = torch.Generator().manual_seed(0)
+    w, h = size
+    pyr = [p.contiguous() for p in feature_pyramid(
+        torch.randn(frames, channels, h, w, generator=g), 2)]
+    gmap = torch.randn(480, channels, 9, generator=g)
+    ep = torch.randint(0, 480, (edges,), generator=g)
+    ed = torch.randint(0, frames, (edges,), generator=g)
+    coords = torch.rand(edges, 2, generator=g) * torch.tensor([w - 1.0, h - 1.0])
+    words, gwords = [pair_words(p, 1) for p in pyr], pair_words(gmap, 1)
+    before = torch.get_num_threads()
+    out: dict = {"edges": edges, "bf16_native": bf16_correlation_available()}
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            with torch.no_grad():
+                out[f"float32_{threads}t"] = timed(
+                    lambda: correlation(gmap, pyr, ep, ed, coords), repeats)
+                if out["bf16_native"]:
+                    out[f"bfloat16_{threads}t"] = timed(
+                        lambda: correlation_bf16(gwords, words, ep, ed, coords), repeats)
+    finally:
+        torch.set_num_threads(before)
+    return out
+
+
 BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "correlation": bench_correlation,
     "render_752x480": lambda: bench_render(),
     "render_376x240": lambda: bench_render(width=376, height=240),
     "preintegration": bench_preintegration,

@@ -24,10 +24,10 @@ using IArr = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
   throw std::invalid_argument("correlation: " + what);
 }
 
-FArr correlation(const FArr& gmap, const std::vector<FArr>& pyramid, const IArr& edge_patch,
-                 const IArr& edge_dst, const FArr& coords, int radius, int patch_radius,
-                 int n_threads, bool simd) {
-  if (gmap.ndim() != 3) bad("gmap must be (P, C, K)");
+/// The shapes both kernels need of their arguments (gmap (P, C, K), edges (E,), coords (E, 2)).
+void check_args(const py::array& gmap, const IArr& edge_patch, const IArr& edge_dst,
+                const FArr& coords, int radius, int patch_radius) {
+  if (gmap.ndim() != 3) bad("gmap must be (P, C, K) (bfloat16: (P, C/2, K) pair words)");
   const int64_t K = int64_t(2 * patch_radius + 1) * (2 * patch_radius + 1);
   if (radius < 0 || patch_radius < 0) bad("radius and patch_radius must be >= 0");
   if (gmap.shape(2) != K) bad("gmap's last dimension is not (2 patch_radius + 1)^2");
@@ -39,24 +39,41 @@ FArr correlation(const FArr& gmap, const std::vector<FArr>& pyramid, const IArr&
   if (coords.ndim() != 2 || coords.shape(0) != E || coords.shape(1) != 2) {
     bad("coords must be (E, 2)");
   }
-  avio::CorrelationInput in;
-  in.gmap = gmap.data();
+}
+
+/// The input struct of either kernel, pointing into the arrays (T: float or uint32 words).
+template <class T, class Arr>
+avio::CorrelationInputT<T> make_input(const Arr& gmap, const std::vector<Arr>& pyramid,
+                                      const IArr& edge_patch, const IArr& edge_dst,
+                                      const FArr& coords, int radius, int patch_radius) {
+  check_args(gmap, edge_patch, edge_dst, coords, radius, patch_radius);
+  avio::CorrelationInputT<T> in;
+  in.gmap = reinterpret_cast<const T*>(gmap.data());
   in.patches = gmap.shape(0);
   in.channels = gmap.shape(1);
-  for (const FArr& fl : pyramid) {
-    if (fl.ndim() != 4) bad("every pyramid level must be (F, C, h, w)");
-    in.levels.push_back({fl.data(), fl.shape(0), fl.shape(1), fl.shape(2), fl.shape(3)});
+  for (const Arr& fl : pyramid) {
+    if (fl.ndim() != 4) bad("every pyramid level must be (F, C, h, w) (bfloat16: C/2 words)");
+    in.levels.push_back({reinterpret_cast<const T*>(fl.data()), fl.shape(0), fl.shape(1),
+                         fl.shape(2), fl.shape(3)});
   }
   in.edge_patch = edge_patch.data();
   in.edge_dst = edge_dst.data();
   in.coords = coords.data();
-  in.edges = E;
+  in.edges = edge_patch.shape(0);
   in.radius = radius;
   in.patch_radius = patch_radius;
+  return in;
+}
+
+FArr correlation(const FArr& gmap, const std::vector<FArr>& pyramid, const IArr& edge_patch,
+                 const IArr& edge_dst, const FArr& coords, int radius, int patch_radius,
+                 int n_threads, bool simd) {
+  const avio::CorrelationInput in =
+      make_input<float>(gmap, pyramid, edge_patch, edge_dst, coords, radius, patch_radius);
   avio::check_correlation_input(in);
   const int64_t dim =
       avio::correlation_dim(static_cast<int>(in.levels.size()), radius, patch_radius);
-  FArr out({E, dim});
+  FArr out({in.edges, dim});
   float* o = out.mutable_data();
   {
     py::gil_scoped_release release;
@@ -73,38 +90,13 @@ using HArr = py::array_t<int16_t, py::array::c_style>;
 HArr correlation_bf16(const WArr& gmap, const std::vector<WArr>& pyramid, const IArr& edge_patch,
                       const IArr& edge_dst, const FArr& coords, int radius, int patch_radius,
                       int n_threads, bool simd, std::optional<HArr> out) {
-  if (gmap.ndim() != 3) bad("gmap must be (P, C/2, K) channel-pair words");
-  const int64_t K = int64_t(2 * patch_radius + 1) * (2 * patch_radius + 1);
-  if (radius < 0 || patch_radius < 0) bad("radius and patch_radius must be >= 0");
-  if (gmap.shape(2) != K) bad("gmap's last dimension is not (2 patch_radius + 1)^2");
-  if (edge_patch.ndim() != 1 || edge_dst.ndim() != 1 ||
-      edge_dst.shape(0) != edge_patch.shape(0)) {
-    bad("edge_patch and edge_dst must be (E,)");
-  }
-  const int64_t E = edge_patch.shape(0);
-  if (coords.ndim() != 2 || coords.shape(0) != E || coords.shape(1) != 2) {
-    bad("coords must be (E, 2)");
-  }
-  avio::CorrelationInputBf16 in;
-  in.gmap = reinterpret_cast<const uint32_t*>(gmap.data());
-  in.patches = gmap.shape(0);
-  in.pairs = gmap.shape(1);
-  for (const WArr& fl : pyramid) {
-    if (fl.ndim() != 4) bad("every pyramid level must be (F, C/2, h, w) channel-pair words");
-    in.levels.push_back({reinterpret_cast<const uint32_t*>(fl.data()), fl.shape(0), fl.shape(1),
-                         fl.shape(2), fl.shape(3)});
-  }
-  in.edge_patch = edge_patch.data();
-  in.edge_dst = edge_dst.data();
-  in.coords = coords.data();
-  in.edges = E;
-  in.radius = radius;
-  in.patch_radius = patch_radius;
-  avio::check_correlation_input(in);
+  const avio::CorrelationInputBf16 in =
+      make_input<uint32_t>(gmap, pyramid, edge_patch, edge_dst, coords, radius, patch_radius);
+  avio::check_correlation_input(in, "correlation_bf16");
   const int64_t dim =
       avio::correlation_dim(static_cast<int>(in.levels.size()), radius, patch_radius);
-  HArr result = out ? *out : HArr({E, dim});
-  if (result.ndim() != 2 || result.shape(0) < E || result.shape(1) != dim) {
+  HArr result = out ? *out : HArr({in.edges, dim});
+  if (result.ndim() != 2 || result.shape(0) < in.edges || result.shape(1) != dim) {
     bad("out must be (>= E, " + std::to_string(dim) + ") int16");
   }
   uint16_t* o = reinterpret_cast<uint16_t*>(result.mutable_data());

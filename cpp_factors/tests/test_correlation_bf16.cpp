@@ -105,7 +105,7 @@ struct Problem {
     avio::CorrelationInputBf16 in;
     in.gmap = g.data();
     in.patches = P;
-    in.pairs = C / 2;
+    in.channels = C / 2;
     for (size_t l = 0; l < words.size(); ++l) {
       in.levels.push_back({words[l].data(), F, C / 2, sizes[l].first, sizes[l].second});
     }

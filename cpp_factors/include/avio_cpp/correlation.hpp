@@ -38,23 +38,29 @@
 
 namespace avio {
 
-/// One pyramid level: (frames, channels, height, width) float32, row-major (NCHW).
-struct FeatureLevel {
-  const float* data;
+/// One pyramid level: (frames, channels, height, width) row-major (NCHW) of T: float32, or the
+/// bfloat16 channel-pair words of correlation_bf16.hpp (then "channels" counts words).
+template <class T>
+struct LevelT {
+  const T* data;
   int64_t frames, channels, height, width;
 };
 
 /// Inputs of one correlation call (raw pointers into caller-owned arrays).
-struct CorrelationInput {
-  const float* gmap;          ///< (patches, channels, K), K = (2 patch_radius + 1)^2
+template <class T>
+struct CorrelationInputT {
+  const T* gmap;              ///< (patches, channels, K), K = (2 patch_radius + 1)^2
   int64_t patches, channels;
-  std::vector<FeatureLevel> levels;
+  std::vector<LevelT<T>> levels;
   const int64_t* edge_patch;  ///< (edges,)
   const int64_t* edge_dst;    ///< (edges,)
   const float* coords;        ///< (edges, 2) level-0 feature pixels (x, y)
   int64_t edges;
   int radius, patch_radius;
 };
+
+using FeatureLevel = LevelT<float>;
+using CorrelationInput = CorrelationInputT<float>;
 
 /// Length of one edge's output row.
 inline int64_t correlation_dim(int n_levels, int radius, int patch_radius) {
@@ -294,6 +300,49 @@ void for_edge_chunks(int64_t edges, const int64_t* edge_dst, int64_t n_frames, i
   for (std::thread& th : pool) th.join();
 }
 
+/// Where one edge's integer window at one level lies (see edge_range).
+template <class T>
+struct WindowAt {
+  const T* win;     ///< window pixel (0, 0) of channel 0
+  int64_t cs, rs;   ///< its channel and row strides
+  float ax, ay;     ///< bilinear weights of the centre
+};
+
+/// Outcome of locate_window.
+enum class WindowKind { kNan, kOff, kReady };
+
+/// The window of side s1 = 2 span + 2 around centre (cx, cy) of frame `dst` in level `fl`:
+/// kNan for a non-finite centre (the reference's weights are NaN), kOff when it lies wholly
+/// off the map (zeros), else kReady, in place or, where it leaves the map, copied into the
+/// zero-padded buffer `buf` (C, s1, s1).
+template <class T>
+AVIO_CORR_INLINE WindowKind locate_window(const LevelT<T>& fl, int64_t C, int64_t dst, float cx,
+                                          float cy, int span, T* buf, WindowAt<T>& at) {
+  const int s1 = 2 * span + 2;
+  if (!std::isfinite(cx) || !std::isfinite(cy)) return WindowKind::kNan;
+  const float fx0 = std::floor(cx), fy0 = std::floor(cy);
+  at.ax = cx - fx0, at.ay = cy - fy0;
+  const int64_t h = fl.height, w = fl.width;
+  // Window leaves the map entirely (also guards the int conversion of huge coordinates).
+  const double lim = static_cast<double>(std::max(h, w)) + s1 + 1.0;
+  if (std::fabs(fx0) > lim || std::fabs(fy0) > lim) return WindowKind::kOff;
+  const int64_t xs = static_cast<int64_t>(fx0) - span, ys = static_cast<int64_t>(fy0) - span;
+  if (xs >= w || ys >= h || xs + s1 <= 0 || ys + s1 <= 0) return WindowKind::kOff;
+  const T* frame = fl.data + dst * C * h * w;
+  if (xs >= 0 && ys >= 0 && xs + s1 <= w && ys + s1 <= h) {
+    at.win = frame + ys * w + xs, at.cs = h * w, at.rs = w;
+    return WindowKind::kReady;
+  }
+  // Partly outside: copy the window's in-map part into a zero-padded buffer.
+  std::fill(buf, buf + C * s1 * s1, T{});
+  const int64_t i0 = std::max<int64_t>(0, -ys), i1 = std::min<int64_t>(s1, h - ys);
+  const int64_t j0 = std::max<int64_t>(0, -xs), j1 = std::min<int64_t>(s1, w - xs);
+  copy_rows(frame + (ys + i0) * w + xs + j0, h * w, w, buf + i0 * s1 + j0, int64_t(s1) * s1,
+            s1, C, i1 - i0, j1 - j0);
+  at.win = buf, at.cs = int64_t(s1) * s1, at.rs = s1;
+  return WindowKind::kReady;
+}
+
 /// One edge and level: the radius-3 vector path where VW > 0, else the generic one.
 template <int VW>
 AVIO_CORR_INLINE void edge_level(const float* g, int64_t C, int r, int pr, const float* win,
@@ -316,7 +365,6 @@ AVIO_CORR_INLINE void edge_range(const CorrelationInput& in, const int64_t* orde
                                  int64_t end, float* out, Scratch& scratch) {
   const int r = in.radius, pr = in.patch_radius;
   const int span = r + pr;
-  const int s1 = 2 * span + 2;  // integer window side
   const int64_t C = in.channels;
   const int64_t K = (2 * pr + 1) * (2 * pr + 1);
   const int64_t per_level = K * (2 * r + 1) * (2 * r + 1);
@@ -331,40 +379,19 @@ AVIO_CORR_INLINE void edge_range(const CorrelationInput& in, const int64_t* orde
       const FeatureLevel& fl = in.levels[l];
       float* o = out + e * row_len + static_cast<int64_t>(l) * per_level;
       const float inv = 1.0f / static_cast<float>(int64_t(1) << l);  // exact power of two
-      const float cx = in.coords[2 * e] * inv, cy = in.coords[2 * e + 1] * inv;
-      if (!std::isfinite(cx) || !std::isfinite(cy)) {  // the reference's weights are NaN
-        std::fill(o, o + per_level, nan);
-        continue;
+      WindowAt<float> at;
+      switch (locate_window(fl, C, dst, in.coords[2 * e] * inv, in.coords[2 * e + 1] * inv, span,
+                            scratch.window.data(), at)) {
+        case WindowKind::kNan:
+          std::fill(o, o + per_level, nan);
+          break;
+        case WindowKind::kOff:
+          std::fill(o, o + per_level, 0.0f);
+          break;
+        case WindowKind::kReady:
+          edge_level<VW>(g, C, r, pr, at.win, at.cs, at.rs, at.ax, at.ay, scale, o,
+                         scratch.acc.data());
       }
-      const float fx0 = std::floor(cx), fy0 = std::floor(cy);
-      const float ax = cx - fx0, ay = cy - fy0;
-      const int64_t h = fl.height, w = fl.width;
-      // Window leaves the map entirely (also guards the int conversion of huge coordinates).
-      const double lim = static_cast<double>(std::max(h, w)) + s1 + 1.0;
-      if (std::fabs(fx0) > lim || std::fabs(fy0) > lim) {
-        std::fill(o, o + per_level, 0.0f);
-        continue;
-      }
-      const int64_t xs = static_cast<int64_t>(fx0) - span, ys = static_cast<int64_t>(fy0) - span;
-      if (xs >= w || ys >= h || xs + s1 <= 0 || ys + s1 <= 0) {
-        std::fill(o, o + per_level, 0.0f);
-        continue;
-      }
-      const float* frame = fl.data + dst * C * h * w;
-      if (xs >= 0 && ys >= 0 && xs + s1 <= w && ys + s1 <= h) {
-        edge_level<VW>(g, C, r, pr, frame + ys * w + xs, h * w, w, ax, ay, scale, o,
-                       scratch.acc.data());
-        continue;
-      }
-      // Partly outside: copy the window's in-map part into a zero-padded buffer.
-      float* buf = scratch.window.data();
-      std::fill(buf, buf + C * s1 * s1, 0.0f);
-      const int64_t i0 = std::max<int64_t>(0, -ys), i1 = std::min<int64_t>(s1, h - ys);
-      const int64_t j0 = std::max<int64_t>(0, -xs), j1 = std::min<int64_t>(s1, w - xs);
-      copy_rows(frame + (ys + i0) * w + xs + j0, h * w, w, buf + i0 * s1 + j0,
-                int64_t(s1) * s1, s1, C, i1 - i0, j1 - j0);
-      edge_level<VW>(g, C, r, pr, buf, int64_t(s1) * s1, s1, ax, ay, scale, o,
-                     scratch.acc.data());
     }
   }
 }
@@ -403,29 +430,32 @@ inline RangeFn pick_kernel(bool allow_simd) {
 
 }  // namespace corr_detail
 
-/// Throws std::invalid_argument / std::out_of_range when shapes or indices are inconsistent.
-inline void check_correlation_input(const CorrelationInput& in) {
+/// Throws std::invalid_argument / std::out_of_range when shapes or indices are inconsistent
+/// (messages start with `name`).
+template <class T>
+void check_correlation_input(const CorrelationInputT<T>& in, const char* name = "correlation") {
+  const std::string n(name);
   if (in.radius < 0 || in.patch_radius < 0) {
-    throw std::invalid_argument("correlation: radius and patch_radius must be >= 0");
+    throw std::invalid_argument(n + ": radius and patch_radius must be >= 0");
   }
-  if (in.levels.empty()) throw std::invalid_argument("correlation: empty pyramid");
-  if (in.channels <= 0) throw std::invalid_argument("correlation: no feature channels");
-  for (const FeatureLevel& fl : in.levels) {
+  if (in.levels.empty()) throw std::invalid_argument(n + ": empty pyramid");
+  if (in.channels <= 0) throw std::invalid_argument(n + ": no feature channels");
+  for (const LevelT<T>& fl : in.levels) {
     if (fl.channels != in.channels) {
-      throw std::invalid_argument("correlation: pyramid and gmap channel counts differ");
+      throw std::invalid_argument(n + ": pyramid and gmap channel counts differ");
     }
     if (fl.frames != in.levels[0].frames) {
-      throw std::invalid_argument("correlation: pyramid levels have different frame counts");
+      throw std::invalid_argument(n + ": pyramid levels have different frame counts");
     }
-    if (fl.height <= 0 || fl.width <= 0) throw std::invalid_argument("correlation: empty map");
+    if (fl.height <= 0 || fl.width <= 0) throw std::invalid_argument(n + ": empty map");
   }
   for (int64_t e = 0; e < in.edges; ++e) {
     if (in.edge_patch[e] < 0 || in.edge_patch[e] >= in.patches) {
-      throw std::out_of_range("correlation: edge_patch[" + std::to_string(e) + "] = " +
+      throw std::out_of_range(n + ": edge_patch[" + std::to_string(e) + "] = " +
                               std::to_string(in.edge_patch[e]) + " out of range");
     }
     if (in.edge_dst[e] < 0 || in.edge_dst[e] >= in.levels[0].frames) {
-      throw std::out_of_range("correlation: edge_dst[" + std::to_string(e) + "] = " +
+      throw std::out_of_range(n + ": edge_dst[" + std::to_string(e) + "] = " +
                               std::to_string(in.edge_dst[e]) + " out of range");
     }
   }

@@ -30,23 +30,10 @@
 
 namespace avio {
 
-/// One pyramid level of channel-pair words: (frames, pairs, height, width), row-major.
-struct PairLevel {
-  const uint32_t* data;
-  int64_t frames, pairs, height, width;
-};
-
-/// Inputs of one bfloat16 correlation call (raw pointers into caller-owned arrays).
-struct CorrelationInputBf16 {
-  const uint32_t* gmap;  ///< (patches, pairs, K), K = (2 patch_radius + 1)^2
-  int64_t patches, pairs;
-  std::vector<PairLevel> levels;
-  const int64_t* edge_patch;  ///< (edges,)
-  const int64_t* edge_dst;    ///< (edges,)
-  const float* coords;        ///< (edges, 2) level-0 feature pixels (x, y)
-  int64_t edges;
-  int radius, patch_radius;
-};
+/// A level of channel-pair words (frames, pairs, height, width) and one call's inputs: the
+/// float kernel's, with a word for a float ("channels" counts the C/2 pairs).
+using PairLevel = LevelT<uint32_t>;
+using CorrelationInputBf16 = CorrelationInputT<uint32_t>;
 
 namespace corr_bf16_detail {
 
@@ -225,8 +212,7 @@ inline void edge_range(const CorrelationInputBf16& in, const int64_t* order, int
                        int64_t end, uint16_t* out, Scratch& scratch, bool vector) {
   const int r = in.radius, pr = in.patch_radius;
   const int span = r + pr;
-  const int s1 = 2 * span + 2;
-  const int64_t C2 = in.pairs;
+  const int64_t C2 = in.channels;
   const int64_t K = (2 * pr + 1) * (2 * pr + 1);
   const int64_t per_level = K * (2 * r + 1) * (2 * r + 1);
   const int64_t row_len = per_level * static_cast<int64_t>(in.levels.size());
@@ -238,46 +224,24 @@ inline void edge_range(const CorrelationInputBf16& in, const int64_t* order, int
     const uint32_t* g = in.gmap + in.edge_patch[e] * C2 * K;
     const int64_t dst = in.edge_dst[e];
     for (size_t l = 0; l < in.levels.size(); ++l) {
-      const PairLevel& fl = in.levels[l];
       float* o = row + static_cast<int64_t>(l) * per_level;
       const float inv = 1.0f / static_cast<float>(int64_t(1) << l);
-      const float cx = in.coords[2 * e] * inv, cy = in.coords[2 * e + 1] * inv;
-      if (!std::isfinite(cx) || !std::isfinite(cy)) {
-        std::fill(o, o + per_level, nan);
+      corr_detail::WindowAt<uint32_t> at;
+      const corr_detail::WindowKind kind = corr_detail::locate_window(
+          in.levels[l], C2, dst, in.coords[2 * e] * inv, in.coords[2 * e + 1] * inv, span,
+          scratch.window.data(), at);
+      if (kind != corr_detail::WindowKind::kReady) {
+        std::fill(o, o + per_level, kind == corr_detail::WindowKind::kNan ? nan : 0.0f);
         continue;
-      }
-      const float fx0 = std::floor(cx), fy0 = std::floor(cy);
-      const float ax = cx - fx0, ay = cy - fy0;
-      const int64_t h = fl.height, w = fl.width;
-      const double lim = static_cast<double>(std::max(h, w)) + s1 + 1.0;
-      if (std::fabs(fx0) > lim || std::fabs(fy0) > lim) {
-        std::fill(o, o + per_level, 0.0f);
-        continue;
-      }
-      const int64_t xs = static_cast<int64_t>(fx0) - span, ys = static_cast<int64_t>(fy0) - span;
-      if (xs >= w || ys >= h || xs + s1 <= 0 || ys + s1 <= 0) {
-        std::fill(o, o + per_level, 0.0f);
-        continue;
-      }
-      const uint32_t* frame = fl.data + dst * C2 * h * w;
-      const uint32_t* win = frame + ys * w + xs;
-      int64_t cs = h * w, rs = w;
-      if (!(xs >= 0 && ys >= 0 && xs + s1 <= w && ys + s1 <= h)) {
-        uint32_t* buf = scratch.window.data();
-        std::fill(buf, buf + C2 * s1 * s1, 0u);
-        const int64_t i0 = std::max<int64_t>(0, -ys), i1 = std::min<int64_t>(s1, h - ys);
-        const int64_t j0 = std::max<int64_t>(0, -xs), j1 = std::min<int64_t>(s1, w - xs);
-        corr_detail::copy_rows(frame + (ys + i0) * w + xs + j0, h * w, w, buf + i0 * s1 + j0,
-                               int64_t(s1) * s1, s1, C2, i1 - i0, j1 - j0);
-        win = buf, cs = int64_t(s1) * s1, rs = s1;
       }
 #if AVIO_CORR_X86
       if (vector) {
-        edge_level8(g, C2, pr, win, cs, rs, ax, ay, scale, o, scratch.acc.data());
+        edge_level8(g, C2, pr, at.win, at.cs, at.rs, at.ax, at.ay, scale, o, scratch.acc.data());
         continue;
       }
 #endif
-      edge_level_generic(g, C2, r, pr, win, cs, rs, ax, ay, scale, o, scratch.acc.data());
+      edge_level_generic(g, C2, r, pr, at.win, at.cs, at.rs, at.ax, at.ay, scale, o,
+                         scratch.acc.data());
     }
     uint16_t* dst_row = out + e * row_len;
 #if AVIO_CORR_X86
@@ -295,41 +259,11 @@ inline void edge_range(const CorrelationInputBf16& in, const int64_t* order, int
 /// Whether this CPU runs the vector path (AVX-512 BF16); the plain path runs anywhere.
 inline bool correlation_bf16_native() { return corr_bf16_detail::cpu_has_bf16(); }
 
-/// Throws std::invalid_argument / std::out_of_range when shapes or indices are inconsistent.
-inline void check_correlation_input(const CorrelationInputBf16& in) {
-  if (in.radius < 0 || in.patch_radius < 0) {
-    throw std::invalid_argument("correlation_bf16: radius and patch_radius must be >= 0");
-  }
-  if (in.levels.empty()) throw std::invalid_argument("correlation_bf16: empty pyramid");
-  if (in.pairs <= 0) throw std::invalid_argument("correlation_bf16: no feature channels");
-  for (const PairLevel& fl : in.levels) {
-    if (fl.pairs != in.pairs) {
-      throw std::invalid_argument("correlation_bf16: pyramid and gmap channel counts differ");
-    }
-    if (fl.frames != in.levels[0].frames) {
-      throw std::invalid_argument("correlation_bf16: pyramid levels have different frame counts");
-    }
-    if (fl.height <= 0 || fl.width <= 0) {
-      throw std::invalid_argument("correlation_bf16: empty map");
-    }
-  }
-  for (int64_t e = 0; e < in.edges; ++e) {
-    if (in.edge_patch[e] < 0 || in.edge_patch[e] >= in.patches) {
-      throw std::out_of_range("correlation_bf16: edge_patch[" + std::to_string(e) + "] = " +
-                              std::to_string(in.edge_patch[e]) + " out of range");
-    }
-    if (in.edge_dst[e] < 0 || in.edge_dst[e] >= in.levels[0].frames) {
-      throw std::out_of_range("correlation_bf16: edge_dst[" + std::to_string(e) + "] = " +
-                              std::to_string(in.edge_dst[e]) + " out of range");
-    }
-  }
-}
-
 /// bfloat16 correlation rows (edges, correlation_dim) into `out`, on up to `n_threads`
 /// threads; `allow_simd` = false forces the plain path.
 inline void correlation_bf16(const CorrelationInputBf16& in, uint16_t* out, int n_threads = 1,
                              bool allow_simd = true) {
-  check_correlation_input(in);
+  check_correlation_input(in, "correlation_bf16");
   if (in.edges == 0) return;
   const bool vector = allow_simd && in.radius == 3 && correlation_bf16_native();
   const int s1 = 2 * (in.radius + in.patch_radius) + 2, s = 2 * in.radius + 2;
@@ -338,7 +272,7 @@ inline void correlation_bf16(const CorrelationInputBf16& in, uint16_t* out, int 
       correlation_dim(static_cast<int>(in.levels.size()), in.radius, in.patch_radius);
   auto make_scratch = [&]() {
     corr_bf16_detail::Scratch sc;
-    sc.window.assign(static_cast<size_t>(in.pairs) * s1 * s1, 0u);
+    sc.window.assign(static_cast<size_t>(in.channels) * s1 * s1, 0u);
     sc.acc.assign(static_cast<size_t>(k) * s * s + 8, 0.0f);
     sc.row.assign(static_cast<size_t>(row_len) + 8, 0.0f);
     return sc;
