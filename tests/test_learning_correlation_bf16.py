@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from helpers.correlation import correlation_problem
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -15,7 +16,6 @@ from avio.learning.correspondence import (
     correlation_bf16,
     pair_words,
 )
-from tests.test_learning_correlation_cpp import _problem
 
 if not hasattr(_cpp, "correlation_bf16"):
     pytest.skip("avio._cpp was built without correlation_bf16: rebuild it",
@@ -62,7 +62,8 @@ def test_pair_words_layout() -> None:
 def test_bf16_matches_reference_random(seed, radius, patch_radius, levels, c, h, w,
                                        n_edges) -> None:
     k = (2 * patch_radius + 1) ** 2
-    args = _problem(seed, 3, c, h, w, 5, n_edges, levels, k, 2.0 * (radius + patch_radius) + 4)
+    margin = 2.0 * (radius + patch_radius) + 4
+    args = correlation_problem(seed, 3, c, h, w, 5, n_edges, levels, k, margin)
     out, _ = _assert_matches_reference(*args, radius, patch_radius)
     assert out.shape == (n_edges, levels * k * (2 * radius + 1) ** 2)
 
@@ -72,7 +73,7 @@ def test_bf16_matches_reference_random(seed, radius, patch_radius, levels, c, h,
 def test_bf16_radius3_both_paths(patch_radius: int, c: int) -> None:
     # radius 3 takes the vector kernel where the CPU has AVX-512 BF16 (pair blocks of 8:
     # c = 6 ends mid-block); simd=False the plain loops; both give the reference
-    args = _problem(5 + c, 3, c, 18, 25, 6, 60, 2, (2 * patch_radius + 1) ** 2, 10.0)
+    args = correlation_problem(5 + c, 3, c, 18, 25, 6, 60, 2, (2 * patch_radius + 1) ** 2, 10.0)
     vec, _ = _assert_matches_reference(*args, 3, patch_radius, simd=True)
     plain, _ = _assert_matches_reference(*args, 3, patch_radius, simd=False)
     # the same sums in another order: at most one rounding step apart, almost always equal
@@ -80,7 +81,7 @@ def test_bf16_radius3_both_paths(patch_radius: int, c: int) -> None:
 
 
 def test_bf16_threads_agree_and_nan_centre() -> None:
-    gmap, pyr, ep, ed, coords = _problem(3, 4, 16, 30, 40, 20, 500, 2, 9, 6.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(3, 4, 16, 30, 40, 20, 500, 2, 9, 6.0)
     coords[7] = float("nan")
     one = _run(gmap, pyr, ep, ed, coords, 3, 1, threads=1)
     two = _run(gmap, pyr, ep, ed, coords, 3, 1, threads=2)
@@ -89,7 +90,7 @@ def test_bf16_threads_agree_and_nan_centre() -> None:
 
 
 def test_bf16_writes_into_out_rows() -> None:
-    gmap, pyr, ep, ed, coords = _problem(4, 3, 16, 20, 24, 8, 50, 2, 9, 3.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(4, 3, 16, 20, 24, 8, 50, 2, 9, 3.0)
     out = torch.full((64, 2 * 9 * 49), 7.0, dtype=torch.bfloat16)
     got = correlation_bf16(pair_words(gmap, 1), [pair_words(p, 1) for p in pyr], ep, ed,
                            coords, out=out)
@@ -100,7 +101,7 @@ def test_bf16_writes_into_out_rows() -> None:
 
 
 def test_bf16_rejects_bad_input() -> None:
-    gmap, pyr, ep, ed, coords = _problem(5, 3, 16, 20, 24, 8, 10, 2, 9, 3.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(5, 3, 16, 20, 24, 8, 10, 2, 9, 3.0)
     gw, pw = pair_words(gmap, 1).numpy(), [pair_words(p, 1).numpy() for p in pyr]
     with pytest.raises(IndexError, match="edge_dst"):
         _cpp.correlation_bf16(gw, pw, ep.numpy(), (ed + 3).numpy(), coords.numpy())

@@ -6,27 +6,14 @@ import math
 
 import pytest
 import torch
+from helpers.correlation import correlation_problem
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from avio import _cpp
 from avio.errors import ConfigError
 from avio.learning import correspondence
-from avio.learning.correspondence import correlation, feature_pyramid
-
-
-def _problem(seed: int, n_frames: int, c: int, h: int, w: int, n_patches: int, n_edges: int,
-             levels: int, k: int, margin: float) -> tuple:
-    """Random float32 inputs; coords spread from ``margin`` outside the map to inside."""
-    g = torch.Generator().manual_seed(seed)
-    pyr = feature_pyramid(torch.randn(n_frames, c, h, w, generator=g), levels)
-    gmap = torch.randn(n_patches, c, k, generator=g)
-    ep = torch.randint(0, n_patches, (n_edges,), generator=g)
-    ed = torch.randint(0, n_frames, (n_edges,), generator=g)
-    lo = torch.tensor([-margin, -margin])
-    coords = lo + torch.rand(n_edges, 2, generator=g) * (torch.tensor([w, h]) + 2 * margin)
-    coords[: n_edges // 4] = coords[: n_edges // 4].round()  # integer centres (weight 0)
-    return gmap, pyr, ep, ed, coords
+from avio.learning.correspondence import correlation
 
 
 def _assert_same(gmap, pyr, ep, ed, coords, radius: int, patch_radius: int) -> torch.Tensor:
@@ -47,7 +34,7 @@ def test_cpp_equals_torch_random(seed: int, radius: int, patch_radius: int, leve
                                  h: int, w: int, n_edges: int) -> None:
     k = (2 * patch_radius + 1) ** 2
     margin = 2.0 * (radius + patch_radius) + 4.0  # also windows wholly off the map
-    args = _problem(seed, 3, c, h, w, 5, n_edges, levels, k, margin)
+    args = correlation_problem(seed, 3, c, h, w, 5, n_edges, levels, k, margin)
     out = _assert_same(*args, radius, patch_radius)
     assert out.shape == (n_edges, levels * k * (2 * radius + 1) ** 2)
 
@@ -56,20 +43,20 @@ def test_cpp_equals_torch_random(seed: int, radius: int, patch_radius: int, leve
 @pytest.mark.parametrize("c", [7, 16, 40])
 def test_cpp_equals_torch_radius3_paths(patch_radius: int, c: int) -> None:
     # radius 3 takes the vectorised kernel (channel blocks of 16: c = 7, 16, 40 end mid-block)
-    args = _problem(11 + c, 3, c, 18, 25, 6, 60, 2, (2 * patch_radius + 1) ** 2, 10.0)
+    args = correlation_problem(11 + c, 3, c, 18, 25, 6, 60, 2, (2 * patch_radius + 1) ** 2, 10.0)
     _assert_same(*args, 3, patch_radius)
 
 
 def test_cpp_equals_torch_cpu_preset_size() -> None:
     # the VIO loop's sizes: 10 frames, 64 channels, 94x60 and 47x30, 4,320 edges
-    args = _problem(7, 10, 64, 60, 94, 480, 4320, 2, 9, 3.0)
+    args = correlation_problem(7, 10, 64, 60, 94, 480, 4320, 2, 9, 3.0)
     out = _assert_same(*args, 3, 1)
     assert out.shape == (4320, 882)
     assert float(out.abs().max()) > 1.0  # not all padding
 
 
 def test_cpp_border_and_off_map_edges() -> None:
-    gmap, pyr, ep, ed, _ = _problem(3, 2, 8, 12, 16, 4, 8, 2, 9, 0.0)
+    gmap, pyr, ep, ed, _ = correlation_problem(3, 2, 8, 12, 16, 4, 8, 2, 9, 0.0)
     coords = torch.tensor([[0.0, 0.0], [15.99, 11.99], [-0.5, 6.2], [16.5, 3.3], [7.2, -8.9],
                            [-30.0, 5.0], [5.0, 40.0], [1e20, -1e20]])
     out = _assert_same(gmap, pyr, ep, ed, coords, 3, 1)
@@ -78,13 +65,13 @@ def test_cpp_border_and_off_map_edges() -> None:
 
 
 def test_cpp_empty_edge_set() -> None:
-    gmap, pyr, ep, ed, coords = _problem(1, 2, 8, 10, 12, 3, 0, 2, 9, 0.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(1, 2, 8, 10, 12, 3, 0, 2, 9, 0.0)
     out = _assert_same(gmap, pyr, ep, ed, coords, 3, 1)
     assert out.shape == (0, 882)
 
 
 def test_cpp_threads_and_instruction_sets_agree() -> None:
-    gmap, pyr, ep, ed, coords = _problem(5, 4, 32, 20, 30, 40, 600, 2, 9, 3.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(5, 4, 32, 20, 30, 40, 600, 2, 9, 3.0)
     arrays = (gmap.numpy(), [p.numpy() for p in pyr], ep.numpy(), ed.numpy(), coords.numpy())
     one = _cpp.correlation(*arrays, 3, 1, 1, True)
     two = _cpp.correlation(*arrays, 3, 1, 2, True)
@@ -95,14 +82,14 @@ def test_cpp_threads_and_instruction_sets_agree() -> None:
 
 
 def test_cpp_nan_centre_gives_nan_row() -> None:
-    gmap, pyr, ep, ed, coords = _problem(2, 2, 8, 10, 12, 3, 3, 2, 9, 0.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(2, 2, 8, 10, 12, 3, 3, 2, 9, 0.0)
     coords[1, 0] = math.nan
     out = correlation(gmap, pyr, ep, ed, coords, backend="cpp")
     assert bool(out[1].isnan().all()) and not bool(out[[0, 2]].isnan().any())
 
 
 def test_cpp_rejects_bad_input() -> None:
-    gmap, pyr, ep, ed, coords = _problem(4, 2, 8, 10, 12, 3, 5, 2, 9, 0.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(4, 2, 8, 10, 12, 3, 5, 2, 9, 0.0)
     with torch.no_grad():
         with pytest.raises(IndexError, match="edge_patch"):
             correlation(gmap, pyr, ep + 3, ed, coords, backend="cpp")
@@ -124,7 +111,7 @@ def _forbid(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
 
 
 def test_auto_uses_cpp_without_autograd(monkeypatch: pytest.MonkeyPatch) -> None:
-    gmap, pyr, ep, ed, coords = _problem(6, 3, 8, 10, 12, 4, 20, 2, 9, 2.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(6, 3, 8, 10, 12, 4, 20, 2, 9, 2.0)
     ref = correlation(gmap, pyr, ep, ed, coords, backend="torch")
     _forbid(monkeypatch, "_correlation_torch")
     with torch.no_grad():  # inference: even a grad-requiring input goes to C++
@@ -136,7 +123,7 @@ def test_auto_uses_cpp_without_autograd(monkeypatch: pytest.MonkeyPatch) -> None
 
 
 def test_auto_uses_torch_when_gradients_are_needed(monkeypatch: pytest.MonkeyPatch) -> None:
-    gmap, pyr, ep, ed, coords = _problem(8, 3, 8, 10, 12, 4, 20, 2, 9, 2.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(8, 3, 8, 10, 12, 4, 20, 2, 9, 2.0)
     g_ref = gmap.clone().requires_grad_()
     correlation(g_ref, pyr, ep, ed, coords, backend="torch").square().sum().backward()
     _forbid(monkeypatch, "_correlation_cpp")
@@ -152,7 +139,7 @@ def test_auto_uses_torch_when_gradients_are_needed(monkeypatch: pytest.MonkeyPat
 
 
 def test_backend_argument_is_checked() -> None:
-    gmap, pyr, ep, ed, coords = _problem(9, 2, 8, 10, 12, 3, 4, 2, 9, 0.0)
+    gmap, pyr, ep, ed, coords = correlation_problem(9, 2, 8, 10, 12, 3, 4, 2, 9, 0.0)
     with pytest.raises(ConfigError, match="backend"):
         correlation(gmap, pyr, ep, ed, coords, backend="cuda")
     with pytest.raises(ConfigError, match="autograd"):
