@@ -212,8 +212,10 @@ class LearnedFrontend:
             self._set_image_size(tuple(image_size))
         self.iterations = iterations
         # a bfloat16 front end on a CPU with native bfloat16 also reads its correlation in
-        # bfloat16 (1.6x faster than float32, then rounded anyway: docs/speed.md, fifteenth round)
+        # bfloat16 (1.8x faster than float32, then rounded anyway: docs/speed.md, fifteenth
+        # round); the kernel pairs channels, so the matching features need an even count
         self._bf16_corr = (self._low is not None and is_cpu(self.device)
+                           and self.net.config.match_dim % 2 == 0
                            and bf16_correlation_available())
         self.store = FeatureStore(pair_words=self._bf16_corr)
         # per frame id: (patch centres (n,2) feature px, their matching patches, context)
