@@ -102,8 +102,9 @@ class FeatureStore:
                 self._grow()
         for level, p in zip(self.pyramid, pyramid, strict=True):
             level[slot] = p
-        for level, p in zip(self.words, pyramid, strict=False):
-            level[slot] = pair_words(p, 0)
+        if self.pair_words:
+            for level, p in zip(self.words, pyramid, strict=True):
+                level[slot] = pair_words(p, 0)
         self.context[slot] = context
         self.slot[frame_id], self.score[frame_id] = slot, score
 
