@@ -136,14 +136,13 @@ def correlation_bf16(gmap_words: torch.Tensor, pyramid_words: list[torch.Tensor]
     no autograd; the C++ kernel, as many threads as torch uses."""
     from avio import _cpp
 
-    if out is None:
-        dim = len(pyramid_words) * (2 * patch_radius + 1) ** 2 * (2 * radius + 1) ** 2
-        out = torch.empty((edge_patch.numel(), dim), dtype=torch.bfloat16)
-    _cpp.correlation_bf16(gmap_words.numpy(), [w.numpy() for w in pyramid_words],
-                          edge_patch.contiguous().numpy(), edge_dst.contiguous().numpy(),
-                          coords.detach().float().contiguous().numpy(), radius, patch_radius,
-                          torch.get_num_threads(), True, out.view(torch.int16).numpy())
-    return out[:edge_patch.numel()]
+    rows = _cpp.correlation_bf16(
+        gmap_words.numpy(), [w.numpy() for w in pyramid_words], edge_patch.contiguous().numpy(),
+        edge_dst.contiguous().numpy(), coords.detach().float().contiguous().numpy(), radius,
+        patch_radius, torch.get_num_threads(), True,
+        None if out is None else out.view(torch.int16).numpy())
+    # the kernel's array (out's own memory where given), its bits viewed as bfloat16
+    return torch.from_numpy(rows).view(torch.bfloat16)[:edge_patch.numel()]
 
 
 def _correlation_torch(gmap: torch.Tensor, pyramid: list[torch.Tensor],

@@ -81,23 +81,48 @@ struct Scratch {
   std::vector<float> acc;     ///< dot products of all K sub-windows, (K, s, s) + padding
 };
 
+/// acc += g * p for one feature element: a float, or a word of two bfloat16 channels (low
+/// half first, as VDPBF16PS sums them; the products of bfloat16 numbers are exact in float).
+AVIO_CORR_INLINE void mac(float& acc, float g, float p) { acc += g * p; }
+
+AVIO_CORR_INLINE float bf16_low(uint32_t w) {
+  const uint32_t b = w << 16;
+  float f;
+  std::memcpy(&f, &b, sizeof f);
+  return f;
+}
+
+AVIO_CORR_INLINE float bf16_high(uint32_t w) {
+  const uint32_t b = w & 0xffff0000u;
+  float f;
+  std::memcpy(&f, &b, sizeof f);
+  return f;
+}
+
+AVIO_CORR_INLINE void mac(float& acc, uint32_t g, uint32_t p) {
+  acc += bf16_low(g) * bf16_low(p);
+  acc += bf16_high(g) * bf16_high(p);
+}
+
 /// Generic path, any radius: all K patch pixels of one edge at one level. `win` points at
-/// window pixel (0, 0) of channel 0 with channel stride `cs` and row stride `rs`.
-AVIO_CORR_INLINE void edge_level_generic(const float* g, int64_t C, int r, int pr,
-                                         const float* win, int64_t cs, int64_t rs, float ax,
-                                         float ay, float scale, float* out, float* acc) {
+/// window pixel (0, 0) of channel 0 with channel stride `cs` and row stride `rs`; T is a float
+/// or a bfloat16 pair word (then C counts words).
+template <class T>
+AVIO_CORR_INLINE void edge_level_generic(const T* g, int64_t C, int r, int pr, const T* win,
+                                         int64_t cs, int64_t rs, float ax, float ay,
+                                         float scale, float* out, float* acc) {
   const int s = 2 * r + 2, n = 2 * r + 1;
   const int pside = 2 * pr + 1;
   const int K = pside * pside;
   for (int k = 0; k < K; ++k) {
     // Sub-window of patch pixel k starts at window index (dy + pr, dx + pr).
-    const float* base = win + (k / pside) * rs + (k % pside);
+    const T* base = win + (k / pside) * rs + (k % pside);
     for (int i = 0; i < s * s; ++i) acc[i] = 0.0f;
     for (int64_t c = 0; c < C; ++c) {
-      const float gk = g[c * K + k];
-      const float* p = base + c * cs;
+      const T gk = g[c * K + k];
+      const T* p = base + c * cs;
       for (int a = 0; a < s; ++a) {
-        for (int b = 0; b < s; ++b) acc[a * s + b] += gk * p[a * rs + b];
+        for (int b = 0; b < s; ++b) mac(acc[a * s + b], gk, p[a * rs + b]);
       }
     }
     float* o = out + static_cast<int64_t>(k) * n * n;

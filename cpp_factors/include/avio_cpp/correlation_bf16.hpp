@@ -37,20 +37,6 @@ using CorrelationInputBf16 = CorrelationInputT<uint32_t>;
 
 namespace corr_bf16_detail {
 
-AVIO_CORR_INLINE float lo(uint32_t w) {
-  const uint32_t b = w << 16;
-  float f;
-  std::memcpy(&f, &b, sizeof f);
-  return f;
-}
-
-AVIO_CORR_INLINE float hi(uint32_t w) {
-  const uint32_t b = w & 0xffff0000u;
-  float f;
-  std::memcpy(&f, &b, sizeof f);
-  return f;
-}
-
 /// float32 -> bfloat16 bits, round to nearest even (NaN stays NaN), as torch rounds.
 AVIO_CORR_INLINE uint16_t to_bf16(float f) {
   uint32_t b;
@@ -66,41 +52,6 @@ struct Scratch {
   std::vector<float> acc;        ///< dot products of all K sub-windows, (K, s, s)
   std::vector<float> row;        ///< one edge's float32 output row before rounding
 };
-
-/// Plain loops, any radius: all K patch pixels of one edge at one level (see
-/// corr_detail::edge_level_generic; channel pairs summed low half first, as VDPBF16PS does).
-inline void edge_level_generic(const uint32_t* g, int64_t C2, int r, int pr, const uint32_t* win,
-                               int64_t cs, int64_t rs, float ax, float ay, float scale,
-                               float* out, float* acc) {
-  const int s = 2 * r + 2, n = 2 * r + 1;
-  const int pside = 2 * pr + 1;
-  const int K = pside * pside;
-  for (int k = 0; k < K; ++k) {
-    const uint32_t* base = win + (k / pside) * rs + (k % pside);
-    for (int i = 0; i < s * s; ++i) acc[i] = 0.0f;
-    for (int64_t c = 0; c < C2; ++c) {
-      const float g0 = lo(g[c * K + k]), g1 = hi(g[c * K + k]);
-      const uint32_t* p = base + c * cs;
-      for (int a = 0; a < s; ++a) {
-        for (int b = 0; b < s; ++b) {
-          const uint32_t w = p[a * rs + b];
-          float v = acc[a * s + b];
-          v += g0 * lo(w);
-          v += g1 * hi(w);
-          acc[a * s + b] = v;
-        }
-      }
-    }
-    float* o = out + static_cast<int64_t>(k) * n * n;
-    for (int a = 0; a < n; ++a) {
-      for (int b = 0; b < n; ++b) {
-        const float top = corr_detail::lerp(acc[a * s + b], acc[a * s + b + 1], ax);
-        const float bottom = corr_detail::lerp(acc[(a + 1) * s + b], acc[(a + 1) * s + b + 1], ax);
-        o[a * n + b] = corr_detail::lerp(top, bottom, ay) / scale;
-      }
-    }
-  }
-}
 
 #if AVIO_CORR_X86
 /// The 8-pixel rows [rb, rb + NR) of NK patch pixels (column dx, rows dy0 ..) over channel
@@ -240,8 +191,8 @@ inline void edge_range(const CorrelationInputBf16& in, const int64_t* order, int
         continue;
       }
 #endif
-      edge_level_generic(g, C2, r, pr, at.win, at.cs, at.rs, at.ax, at.ay, scale, o,
-                         scratch.acc.data());
+      corr_detail::edge_level_generic(g, C2, r, pr, at.win, at.cs, at.rs, at.ax, at.ay, scale,
+                                      o, scratch.acc.data());
     }
     uint16_t* dst_row = out + e * row_len;
 #if AVIO_CORR_X86
