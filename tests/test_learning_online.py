@@ -29,6 +29,8 @@ from avio.eval.adaptation import (
     KILL_AT_ENV,
     AdaptConfig,
     _write_ablation,
+    ablation,
+    ablation_rows,
     kill_point,
     load_predictors,
     summarize_ablation,
@@ -594,6 +596,20 @@ def test_ablation_summary_medians_and_improvements() -> None:
     assert s["V_AD+I_AD"]["improvement_pct"] == pytest.approx(25.0)
     assert s["V_AD (VO)"]["metric"] == "ate_sim3_m"
     assert s["V_AD (VO)"]["improvement_pct"] == pytest.approx(50.0)
+
+
+def test_ablation_rows_keep_the_named_methods_in_table_order() -> None:
+    rows = ablation_rows(["V_AD+I_RW", "V_PT+I_RW"])
+    assert [r[0] for r in rows] == ["V_PT+I_RW", "V_AD+I_RW"]
+    assert [r[1:] for r in rows] == [(False, "rw", "vio"), (True, "rw", "vio")]
+    assert len(ablation_rows(None)) == 8
+
+
+@pytest.mark.parametrize("methods", [["V_PT+I_RW", "V_XX"], []])
+def test_ablation_refuses_unknown_methods_before_tracking(tmp_path: Path, methods: list) -> None:
+    with pytest.raises(ConfigError, match="ablation methods must be some of V_PT\\+I_RW"):
+        ablation([tmp_path / "nowhere"], tmp_path, AdaptConfig(), 1, methods=methods)
+    assert not (tmp_path / "ablation.json").exists()
 
 
 def test_ablation_files_carry_the_two_frame_check(tmp_path: Path) -> None:

@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ablation", action="store_true",
                     help="after adapting, Table 3 on --data and --eval sequences")
     ap.add_argument("--trials", type=int, default=3, help="seeds per ablation entry")
+    ap.add_argument("--ablation-methods", type=lambda v: tuple(m.strip() for m in v.split(",")),
+                    default=None, metavar="M1,M2",
+                    help="only these rows of the ablation (e.g. V_PT+I_RW,V_AD+I_RW: the "
+                         "pre-trained and the adapted refiner, both with the random-walk bias)")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--no-progress", action="store_true")
     add_device_arg(ap, "the learning (front end, bias GRU, torch window; the --ablation runs "
@@ -98,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--data and --out are required")
     if a.trials < 1:
         parser.error("--trials must be >= 1")
+    if a.ablation_methods is not None and not a.ablation:
+        parser.error("--ablation-methods needs --ablation")
     import logging
 
     from avio.devices import resolve_device
@@ -120,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.ablation:
         result["ablation"] = ablation([a.data, *a.eval], a.out, cfg, a.trials, a.weights,
                                       progress=not a.no_progress, calib=a.calib,
-                                      topics=sequence_kwargs(a))["summary"]
+                                      topics=sequence_kwargs(a),
+                                      methods=a.ablation_methods)["summary"]
         print((Path(a.out) / "ablation.md").read_text(), file=sys.stderr)
     print(json.dumps(result, indent=2, default=str))
     return 0

@@ -9,12 +9,14 @@ import dataclasses
 import json
 import logging
 from collections.abc import Callable, Mapping
+from collections.abc import Sequence as Sequence_
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from avio.data.sequence import Sequence, open_sequence
+from avio.errors import ConfigError
 from avio.eval.epipolar import pair_epipolar
 from avio.eval.odometry import evaluate_run
 from avio.eval.trajectory import Trajectory, read_tum
@@ -120,14 +122,30 @@ ABLATION = (("V_PT+I_RW", False, "rw", "vio"), ("V_AD+I_RW", True, "rw", "vio"),
 BASELINE = {"vio": "V_PT+I_RW", "vo": "V_PT (VO)"}
 
 
+def ablation_rows(methods: Sequence_[str] | None = None) -> tuple[tuple, ...]:
+    """The rows of :data:`ABLATION` named in ``methods`` (all of them for None), in the
+    table's order; a ConfigError names the unknown ones and the known ones."""
+    if methods is None:
+        return ABLATION
+    known = [m for m, *_ in ABLATION]
+    unknown = [m for m in methods if m not in known]
+    if unknown or not methods:
+        raise ConfigError(f"ablation methods must be some of {', '.join(known)}; got "
+                          f"{', '.join(unknown) if unknown else 'none'}")
+    return tuple(row for row in ABLATION if row[0] in set(methods))
+
+
 def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: int,
              weights: str | Path | None = None, progress: bool = False,
              calib: str | Path | None = None,
-             topics: Mapping[str, str | None] | None = None) -> dict:
+             topics: Mapping[str, str | None] | None = None,
+             methods: Sequence_[str] | None = None) -> dict:
     """Table 3 on ``seqs``: the pre-trained (PT) and adapted (AD, read from ``out``) visual
-    predictor and bias model in every combination, ``trials`` seeds each; medians and the
-    improvement over V_PT+I_RW (VIO, SE(3) ATE) and V_PT (visual only, Sim(3) ATE). Runs are
-    kept in ``ablation.json`` as they finish, and a rerun skips those already there."""
+    predictor and bias model in every combination (or the rows named in ``methods``),
+    ``trials`` seeds each; medians and the improvement over V_PT+I_RW (VIO, SE(3) ATE) and
+    V_PT (visual only, Sim(3) ATE). Runs are kept in ``ablation.json`` as they finish, and a
+    rerun skips those already there."""
+    rows = ablation_rows(methods)
     out = Path(out)
     open_kw = {"calib": calib, **(topics or {})}
     pt = load_predictors(weights, None)
@@ -141,7 +159,7 @@ def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: 
     have = {(r["sequence"], r["method"], r["trial"]) for r in runs}
     for s in seqs:
         name = Path(s).name
-        for method, v_ad, bias, mode in ABLATION:
+        for method, v_ad, bias, mode in rows:
             for trial in range(trials):
                 if (name, method, trial) in have:
                     continue
