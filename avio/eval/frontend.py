@@ -6,6 +6,15 @@ linked to every other frame of its clip; the initial reprojection goes through p
 inverse depths perturbed as in pre-training. Only edges whose ground-truth match is visible
 (in the image, not occluded) and whose initial error is below ``max_init_epe_px`` count.
 Errors are at the images' full resolution.
+
+Along the epipolar line (the direction the true match moves when the patch's depth changes)
+the evaluation also asks how much of the start's error survives the front end: the
+least-squares slope of the predicted error on the initial one, for starts under 0.3 px (a
+tracker's regime: its reprojections are that close) and for 0.3-4 px. 0 is a front end that
+finds the match whatever its start, 1 one that echoes its start; and the median signed error
+along that line (positive: the match placed as if the point were nearer). A front end that
+echoes small errors along that line, or leans one way on it, biases the tracker's depths and
+metric scale (docs/scale.md).
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ def evaluate(frontend: Frontend, sequences: list[FlowSequence], protocol: EvalPr
     settings = TrainSettings(perturbation=protocol.perturbation, n_fixed=1,
                              max_init_epe_px=protocol.max_init_epe_px)
     e0, e1, conf_all, n_total, seconds = [], [], [], 0, 0.0
+    along0, along1 = [], []  # initial and predicted errors along the epipolar line
     clips = 0
     for si, seq in enumerate(tqdm(sequences, desc=f"eval {frontend.name}", leave=False)):
         ds = ClipDataset([seq], protocol.clip_len, protocol.clips_per_sequence,
@@ -76,10 +86,14 @@ def evaluate(frontend: Frontend, sequences: list[FlowSequence], protocol: EvalPr
                 frontend.remove_frame(f)
             e0.append(epe0[keep])
             e1.append((edges.target_uv - pb.gt_uv[keep]).norm(dim=-1))
+            d, ok = epipolar_directions(clip, pb, keep)
+            along0.append(((init_uv[keep] - pb.gt_uv[keep]) * d).sum(-1)[ok])
+            along1.append(((edges.target_uv.to(d.dtype) - pb.gt_uv[keep]) * d).sum(-1)[ok])
             conf_all.append(edges.confidence.mean(-1))
             clips += 1
     a0, a1, c = (torch.cat(x).double().numpy() for x in (e0, e1, conf_all))
     rho = spearmanr(c, a1).statistic if len(a1) > 2 else float("nan")
+    p0, p1 = (torch.cat(x).double().numpy() for x in (along0, along1))
     return {
         "clips": clips,
         "edges": int(len(a1)),
@@ -93,7 +107,40 @@ def evaluate(frontend: Frontend, sequences: list[FlowSequence], protocol: EvalPr
         "median_reduction_ratio": float(np.median(a1) / np.median(a0)),
         "confidence_error_spearman": float(rho),
         "ms_per_1000_edges": float(1000 * 1000 * seconds / max(len(a1), 1)),
+        "median_epipolar_initial_px": float(np.median(np.abs(p0))) if len(p0) else float("nan"),
+        "median_epipolar_predicted_px": (float(np.median(np.abs(p1))) if len(p1)
+                                         else float("nan")),
+        "median_epipolar_signed_predicted_px": (float(np.median(p1)) if len(p1)
+                                                else float("nan")),
+        "epipolar_echo_under_0.3px": start_echo(p0, p1, 0.0, 0.3),
+        "epipolar_echo_0.3_4px": start_echo(p0, p1, 0.3, 4.0),
     }
+
+
+def epipolar_directions(clip: object, pb: object, keep: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unit directions (E,2) in which the true matches of the edges ``keep`` of problem ``pb``
+    move when their patches' inverse depths grow (the epipolar line through the truth), and
+    where that is defined (the true poses give the match a parallax)."""
+    ep, ed = pb.edge_patch[keep], pb.edge_dst[keep]
+    src = pb.patch_frame[ep]
+    uv1, _ = reproject(clip.R_wb, clip.t_wb, clip.T_bc, clip.intrinsics, pb.patch_uv[ep],
+                       pb.inv_depth_gt[ep] * 1.01, src, ed)
+    step = uv1.double() - pb.gt_uv[keep].double()
+    norm = step.norm(dim=-1)
+    ok = norm > 1e-3  # 1 % of inverse depth moves the match by at least 1/1000 px
+    return step / norm.clamp_min(1e-12)[:, None], ok
+
+
+def start_echo(initial: np.ndarray, predicted: np.ndarray, lo: float, hi: float) -> float:
+    """Least-squares slope of ``predicted`` on ``initial`` (signed errors) over the starts with
+    ``lo <= |initial| < hi``: the fraction of such a start error the prediction keeps; nan
+    with fewer than 10 of them."""
+    m = (np.abs(initial) >= lo) & (np.abs(initial) < hi)
+    if m.sum() < 10:
+        return float("nan")
+    x, y = initial[m], predicted[m]
+    return float((x * y).sum() / (x * x).sum())
 
 
 def protocol_dict(protocol: EvalProtocol) -> dict:
