@@ -14,7 +14,8 @@ tracker's regime: its reprojections are that close) and for 0.3-4 px. 0 is a fro
 finds the match whatever its start, 1 one that echoes its start; and the median signed error
 along that line (positive: the match placed as if the point were nearer). A front end that
 echoes small errors along that line, or leans one way on it, biases the tracker's depths and
-metric scale (docs/scale.md).
+metric scale. These starts are independent of one another; a tracker's small offsets, coherent
+across its window, were echoed far more (about half; docs/scale.md).
 """
 
 from __future__ import annotations
@@ -107,11 +108,9 @@ def evaluate(frontend: Frontend, sequences: list[FlowSequence], protocol: EvalPr
         "median_reduction_ratio": float(np.median(a1) / np.median(a0)),
         "confidence_error_spearman": float(rho),
         "ms_per_1000_edges": float(1000 * 1000 * seconds / max(len(a1), 1)),
-        "median_epipolar_initial_px": float(np.median(np.abs(p0))) if len(p0) else float("nan"),
-        "median_epipolar_predicted_px": (float(np.median(np.abs(p1))) if len(p1)
-                                         else float("nan")),
-        "median_epipolar_signed_predicted_px": (float(np.median(p1)) if len(p1)
-                                                else float("nan")),
+        "median_epipolar_initial_px": _median(np.abs(p0)),
+        "median_epipolar_predicted_px": _median(np.abs(p1)),
+        "median_epipolar_signed_predicted_px": _median(p1),
         "epipolar_echo_under_0.3px": start_echo(p0, p1, 0.0, 0.3),
         "epipolar_echo_0.3_4px": start_echo(p0, p1, 0.3, 4.0),
     }
@@ -130,6 +129,10 @@ def epipolar_directions(clip: object, pb: object, keep: torch.Tensor
     norm = step.norm(dim=-1)
     ok = norm > 1e-3  # 1 % of inverse depth moves the match by at least 1/1000 px
     return step / norm.clamp_min(1e-12)[:, None], ok
+
+
+def _median(x: np.ndarray) -> float:
+    return float(np.median(x)) if len(x) else float("nan")
 
 
 def start_echo(initial: np.ndarray, predicted: np.ndarray, lo: float, hi: float) -> float:
