@@ -132,7 +132,8 @@ def ablation_rows(methods: Sequence_[str] | None = None) -> tuple[tuple, ...]:
     if unknown or not methods:
         raise ConfigError(f"ablation methods must be some of {', '.join(known)}; got "
                           f"{', '.join(unknown) if unknown else 'none'}")
-    return tuple(row for row in ABLATION if row[0] in set(methods))
+    wanted = set(methods)
+    return tuple(row for row in ABLATION if row[0] in wanted)
 
 
 def ablation(seqs: list[str | Path], out: str | Path, cfg: AdaptConfig, trials: int,

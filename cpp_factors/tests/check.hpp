@@ -30,6 +30,21 @@ inline int& failures() {
     }                                                                                        \
   } while (0)
 
+// `stmt` must throw an `exc`; anything else (no throw, another type) counts as a failure.
+#define AVIO_CHECK_THROWS(stmt, exc)                                                  \
+  do {                                                                               \
+    bool avio_thrown_ = false;                                                       \
+    try {                                                                            \
+      stmt;                                                                          \
+    } catch (const exc&) {                                                           \
+      avio_thrown_ = true;                                                           \
+    }                                                                                \
+    if (!avio_thrown_) {                                                             \
+      std::fprintf(stderr, "%s:%d: %s did not throw %s\n", __FILE__, __LINE__, #stmt, #exc); \
+      ++avio_test::failures();                                                       \
+    }                                                                                \
+  } while (0)
+
 #define AVIO_TEST_MAIN_END()                                          \
   do {                                                                \
     if (avio_test::failures()) {                                      \

@@ -161,24 +161,12 @@ void bad_input() {
   pb.sizes = {{8, 8}};
   pb.gmap.assign(pb.P * pb.C * 9, 0.0f);
   pb.coords = {1.0f, 1.0f};
-  bool thrown = false;
   pb.ep = {2};  // only 2 patches
   pb.ed = {0};
-  try {
-    pb.run(3, 1);
-  } catch (const std::out_of_range&) {
-    thrown = true;
-  }
-  AVIO_CHECK(thrown);
-  thrown = false;
+  AVIO_CHECK_THROWS(pb.run(3, 1), std::out_of_range);
   pb.ep = {0};
   pb.ed = {-1};
-  try {
-    pb.run(3, 1);
-  } catch (const std::out_of_range&) {
-    thrown = true;
-  }
-  AVIO_CHECK(thrown);
+  AVIO_CHECK_THROWS(pb.run(3, 1), std::out_of_range);
 }
 
 }  // namespace

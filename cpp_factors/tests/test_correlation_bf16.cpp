@@ -151,13 +151,7 @@ void nan_and_bad_input() {
   for (int64_t i = 0; i < dim; ++i) AVIO_CHECK(std::isnan(bf16_value(out[i])));
   AVIO_CHECK(std::isfinite(bf16_value(out[dim])));
   pb.ed[3] = pb.F;
-  bool thrown = false;
-  try {
-    pb.run_bf16(3, 1, 1, true);
-  } catch (const std::out_of_range&) {
-    thrown = true;
-  }
-  AVIO_CHECK(thrown);
+  AVIO_CHECK_THROWS(pb.run_bf16(3, 1, 1, true), std::out_of_range);
 }
 
 }  // namespace

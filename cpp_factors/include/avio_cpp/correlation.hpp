@@ -392,8 +392,8 @@ AVIO_CORR_INLINE void edge_range(const CorrelationInput& in, const int64_t* orde
   const int span = r + pr;
   const int64_t C = in.channels;
   const int64_t K = (2 * pr + 1) * (2 * pr + 1);
-  const int64_t per_level = K * (2 * r + 1) * (2 * r + 1);
-  const int64_t row_len = per_level * static_cast<int64_t>(in.levels.size());
+  const int64_t per_level = correlation_dim(1, r, pr);
+  const int64_t row_len = correlation_dim(static_cast<int>(in.levels.size()), r, pr);
   const float scale = static_cast<float>(std::sqrt(static_cast<double>(C)));
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (int64_t idx = begin; idx < end; ++idx) {

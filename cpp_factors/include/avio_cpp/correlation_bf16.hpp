@@ -165,8 +165,8 @@ inline void edge_range(const CorrelationInputBf16& in, const int64_t* order, int
   const int span = r + pr;
   const int64_t C2 = in.channels;
   const int64_t K = (2 * pr + 1) * (2 * pr + 1);
-  const int64_t per_level = K * (2 * r + 1) * (2 * r + 1);
-  const int64_t row_len = per_level * static_cast<int64_t>(in.levels.size());
+  const int64_t per_level = correlation_dim(1, r, pr);
+  const int64_t row_len = correlation_dim(static_cast<int>(in.levels.size()), r, pr);
   const float scale = static_cast<float>(std::sqrt(static_cast<double>(2 * C2)));
   const float nan = std::numeric_limits<float>::quiet_NaN();
   float* row = scratch.row.data();
