@@ -4,10 +4,12 @@
 #include <cstdint>
 #include <cstdio>
 #include <stdexcept>
+#include <utility>
 #include <vector>
 
 #include "avio_cpp/correlation.hpp"
 #include "check.hpp"
+#include "correlation_input.hpp"
 
 namespace {
 
@@ -20,20 +22,12 @@ struct Problem {
   std::vector<float> coords;
 
   avio::CorrelationInput input(int radius, int patch_radius) const {
-    avio::CorrelationInput in;
-    in.gmap = gmap.data();
-    in.patches = P;
-    in.channels = C;
+    std::vector<avio::FeatureLevel> levels;
     for (size_t l = 0; l < maps.size(); ++l) {
-      in.levels.push_back({maps[l].data(), F, C, sizes[l].first, sizes[l].second});
+      levels.push_back({maps[l].data(), F, C, sizes[l].first, sizes[l].second});
     }
-    in.edge_patch = ep.data();
-    in.edge_dst = ed.data();
-    in.coords = coords.data();
-    in.edges = static_cast<int64_t>(ep.size());
-    in.radius = radius;
-    in.patch_radius = patch_radius;
-    return in;
+    return avio_test::make_input(gmap.data(), P, C, std::move(levels), ep, ed, coords, radius,
+                                 patch_radius);
   }
 
   std::vector<float> run(int radius, int patch_radius, int threads = 1, bool simd = true) const {

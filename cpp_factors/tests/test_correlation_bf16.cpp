@@ -12,6 +12,7 @@
 #include "avio_cpp/correlation.hpp"
 #include "avio_cpp/correlation_bf16.hpp"
 #include "check.hpp"
+#include "correlation_input.hpp"
 
 namespace {
 
@@ -26,28 +27,6 @@ uint16_t bf16_bits(float f) {  // exact for the values used here
   uint32_t b;
   std::memcpy(&b, &f, sizeof b);
   return static_cast<uint16_t>(b >> 16);
-}
-
-// The input of either kernel over the problem's edges (T: float, or the pair words).
-template <class T>
-avio::CorrelationInputT<T> make_input(const T* gmap, int64_t patches, int64_t channels,
-                                      std::vector<avio::LevelT<T>> levels,
-                                      const std::vector<int64_t>& ep,
-                                      const std::vector<int64_t>& ed,
-                                      const std::vector<float>& coords, int radius,
-                                      int patch_radius) {
-  avio::CorrelationInputT<T> in;
-  in.gmap = gmap;
-  in.patches = patches;
-  in.channels = channels;
-  in.levels = std::move(levels);
-  in.edge_patch = ep.data();
-  in.edge_dst = ed.data();
-  in.coords = coords.data();
-  in.edges = static_cast<int64_t>(ep.size());
-  in.radius = radius;
-  in.patch_radius = patch_radius;
-  return in;
 }
 
 struct Problem {
@@ -85,7 +64,7 @@ struct Problem {
       levels.push_back({maps[l].data(), F, C, sizes[l].first, sizes[l].second});
     }
     const avio::CorrelationInput in =
-        make_input(gmap.data(), P, C, levels, ep, ed, coords, radius, patch_radius);
+        avio_test::make_input(gmap.data(), P, C, levels, ep, ed, coords, radius, patch_radius);
     std::vector<float> out(E * avio::correlation_dim(2, radius, patch_radius));
     avio::correlation(in, out.data(), 1, false);
     return out;
@@ -123,7 +102,7 @@ struct Problem {
       levels.push_back({words[l].data(), F, C / 2, sizes[l].first, sizes[l].second});
     }
     const avio::CorrelationInputBf16 in =
-        make_input(g.data(), P, C / 2, levels, ep, ed, coords, radius, patch_radius);
+        avio_test::make_input(g.data(), P, C / 2, levels, ep, ed, coords, radius, patch_radius);
     std::vector<uint16_t> out(E * avio::correlation_dim(2, radius, patch_radius));
     avio::correlation_bf16(in, out.data(), threads, simd);
     return out;
