@@ -51,9 +51,32 @@ def test_static_start_initialises_statically_and_is_metric(room: Path) -> None:
 
 
 @pytest.mark.slow
+def test_static_start_frees_the_tilt_that_hides_the_horizontal_bias(room: Path) -> None:
+    """At rest an accelerometer bias across gravity reads as a tilt. Held at 1e-3 rad
+    (``static_tilt_sigma`` None), the first keyframe keeps that tilt and the bias hiding in it
+    once the camera moves: exact matches on this room gave SE(3) 0.0078 m, scale 0.990. With
+    the default 0.02 rad the window trades them: 0.0033 m, scale 0.996."""
+    held, ev_held = _run(room, static_tilt_sigma=None)
+    free, ev_free = _run(room)
+    assert held["init"]["kind"] == free["init"]["kind"] == "static"
+    assert held["init"]["tilt_sigma"] is None
+    assert free["init"]["tilt_sigma"] == VioConfig().static_tilt_sigma == 0.02
+    assert ev_free["ate_se3"]["rmse"] < 0.6 * ev_held["ate_se3"]["rmse"], (ev_free, ev_held)
+    assert abs(ev_free["ate_sim3"]["scale"] - 1) < abs(ev_held["ate_sim3"]["scale"] - 1)
+
+
+def test_tilt_sigmas_must_be_positive() -> None:
+    for name in ("static_tilt_sigma", "first_tilt_sigma"):
+        with pytest.raises(ConfigError, match=name):
+            VioConfig(**{name: 0.0})
+    assert VioConfig(static_tilt_sigma=None).static_tilt_sigma is None
+
+
+@pytest.mark.slow
 def test_moving_start_initialises_dynamically(room: Path) -> None:
     result, ev = _run(room, start=40)  # the camera moves from frame ~40 on
     assert result["init"]["kind"] == "dynamic"
+    assert result["init"]["tilt_sigma"] is None  # the alignment's tilt: first_rot_sigma
     assert result["init_attempts"][0]["kind"] == "dynamic" or not result["init_attempts"][0]["ok"]
     # every frame before the initialisation has a pose too (the bootstrap's, made metric)
     assert len(result["t_ns"]) == result["frames"]

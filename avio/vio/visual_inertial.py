@@ -123,6 +123,13 @@ class VioConfig:
     first_tilt_sigma: float | None = None  # roll and pitch; None: first_rot_sigma
     first_trans_sigma: float = 1e-3
     first_vel_sigma: float = 0.1
+    # Roll and pitch of the first keyframe after a static initialisation (rad; None:
+    # first_tilt_sigma as after a dynamic one). At rest the accelerometer bias across gravity
+    # is indistinguishable from a tilt: the static initialisation puts all of it into the tilt,
+    # and a 1e-3 rad prior then holds that tilt, and the bias that cancels it, until
+    # marginalisation forgets them. 0.02 rad is a 0.2 m/s^2 horizontal bias, so the window
+    # can trade the two once the body turns.
+    static_tilt_sigma: float | None = 0.02
     # What holds the window when its oldest keyframe leaves. "marginal" (default, as VINS-Mono):
     # the oldest keyframe's state and its patches' depths are marginalised with every factor
     # touching them (its patches' reprojections, its IMU factor, bias prior, the previous
@@ -209,6 +216,9 @@ class VioConfig:
                      "init_max_scale_std", "init_max_residual"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("first_tilt_sigma", "static_tilt_sigma"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0 (or None), got {getattr(self, name)}")
         if self.init_max_window_s < self.init_window_s:
             raise ConfigError("init_max_window_s must be >= init_window_s")
         if not self.init_align_spacing_s >= 0:
@@ -861,8 +871,13 @@ class VisualInertialOdometry(VisualOdometry):
         """Switch to VIBA: one full solve of the window (first-keyframe priors as gauge)."""
         self.vio_ready = True
         self.prior = None
+        # the first keyframe's roll and pitch prior (rad; None: first_rot_sigma)
+        tilt = self.vcfg.first_tilt_sigma
+        if kind == "static" and self.vcfg.static_tilt_sigma is not None:
+            tilt = self.vcfg.static_tilt_sigma
+        self.solve_cfg = dataclasses.replace(self.solve_cfg, first_tilt_sigma=tilt)
         self.init = {"kind": kind, "frame": int(frame_id), "t_ns": int(t_ns),
-                     "t_s": (t_ns - self._first_t_ns) * 1e-9, **extra}
+                     "t_s": (t_ns - self._first_t_ns) * 1e-9, "tilt_sigma": tilt, **extra}
         log.info("initialised (%s) at frame %d", kind, frame_id)
         if len(self.graph) >= 2:
             self._vio_round(self.vcfg.init_ba_iters)

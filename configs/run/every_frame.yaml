@@ -41,6 +41,7 @@ zero_velocity_sigma: 0.01
 first_rot_sigma: 0.001
 first_trans_sigma: 0.001
 first_vel_sigma: 0.1
+static_tilt_sigma: 0.02
 window_prior: marginal
 min_edges: 40
 max_median_residual_frac: 0.05
