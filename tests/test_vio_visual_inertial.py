@@ -86,6 +86,22 @@ def test_moving_start_initialises_dynamically(room: Path) -> None:
 
 
 @pytest.mark.slow
+def test_frames_before_the_window_are_smoothed_again_from_the_final_anchor(room: Path) -> None:
+    """When the initialisation's anchor keyframe is marginalised, the frames before it are
+    smoothed once more from its final state: only they move, and every one of them."""
+    on, ev_on = _run(room, start=40)
+    off, ev_off = _run(room, start=40, init_resmoothing=False)
+    n = on["init"]["resmoothed_frames"]  # measured: frames 0-3, before the window's 27
+    assert "resmoothed_frames" not in off["init"] and n > 0
+    moved = np.linalg.norm(on["p_wb"] - off["p_wb"], axis=1) > 1e-9
+    # the IMU chain up to the anchor moves, and nothing else (from the anchor on the window's
+    # poses are the same solves)
+    assert np.nonzero(moved)[0].tolist() == list(range(n))
+    np.testing.assert_array_equal(on["R_wb"][n:], off["R_wb"][n:])
+    assert ev_on["ate_se3"]["rmse"] < 1.05 * ev_off["ate_se3"]["rmse"], (ev_on, ev_off)
+
+
+@pytest.mark.slow
 def test_moving_start_initialises_with_the_learned_front_end(room: Path) -> None:
     """The learned bootstrap is noisier than exact matches. Aligned on every 50 ms frame
     (``init_align_spacing_s: 0``), its scale came out far too small and the 4 s from frame 40

@@ -112,6 +112,11 @@ class VioConfig:
     # once with the IMU, anchored at the oldest keyframe's solved state (vio.init_smoothing);
     # False keeps the bootstrap's aligned poses for them.
     init_smoothing: bool = True
+    # ... and once more when that anchor keyframe is marginalised, from its final solved state
+    # (the same inputs, an anchor refined by every later keyframe of its window). Measured
+    # 2026-12-25: eight moving starts never tuned on 0.985x (geometric mean of the median
+    # ATE ratios, seeds 0-2), MH_01 5.19 -> 5.17 mm (median, seeds 0-4); docs/initialisation.md
+    init_resmoothing: bool = True
     # static initialisation
     static_window_s: float = 1.0
     # standing still
@@ -325,6 +330,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.bootstrap_restarts: list[dict] = []
         self._wrong_sign = 0  # alignments in a row with a confidently negative scale
         self._restart_id: int | None = None  # first frame of the current bootstrap if restarted
+        self._smoothing_inputs: tuple | None = None  # kept for the re-smoothing at the anchor
         # the last solved round's matches (edges, targets, weights, source frame ids): what
         # the marginalisation of the oldest keyframe linearises its patches' factors with
         self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -653,12 +659,24 @@ class VisualInertialOdometry(VisualOdometry):
         """The oldest keyframe leaves: after initialisation (``window_prior: marginal``) it is
         marginalised into a prior on the remaining keyframes (see ``_marginal_prior``)."""
         if self.vio_ready and len(self.graph) >= 2:
+            self._resmooth_at_anchor()
             if self.vcfg.window_prior == "marginal":
                 self.prior = self._marginal_prior()
             self._log_keyframe(0)
         super()._retire_oldest()
         if self.vio_ready:
             self._forget_states()
+
+    def _resmooth_at_anchor(self) -> None:
+        """When the initialisation's anchor keyframe leaves, smooth the frames before it once
+        more from its final state (``init_resmoothing``)."""
+        inputs, self._smoothing_inputs = self._smoothing_inputs, None
+        if inputs is None or not self.vcfg.init_resmoothing:
+            return
+        if self.graph.frame_ids[0] != inputs[0] or inputs[0] not in self.states:
+            return  # the anchor was culled or the window restarted
+        self._apply_smoothing(inputs)
+        self.init["resmoothed_frames"] = len(inputs[1])
 
     def _marginal_prior(self) -> MarginalPrior | None:
         """The prior left on the remaining keyframes by marginalising keyframe 0 (its pose,
@@ -905,10 +923,19 @@ class VisualInertialOdometry(VisualOdometry):
         except DataError:  # a gap in the buffered IMU: keep the aligned poses
             return
         poses = [tuple(x.numpy() for x in self.history.resolve(f, window)) for f in chain]
-        st = self.states[anchor]
         # frames of a restarted bootstrap's broken predecessor: no visual relative pose
         visual = (None if self._restart_id is None
                   else [f >= self._restart_id for f in chain])
+        self._smoothing_inputs = (anchor, chain, poses, imu, visual)
+        self._apply_smoothing(self._smoothing_inputs)
+
+    def _apply_smoothing(self, inputs: tuple) -> None:
+        """Smooth the frames of ``inputs`` (anchor id, frame ids, their aligned poses, the IMU
+        between them, their visual flags) against the anchor, the window's oldest keyframe, at
+        its current state, and write their poses into the history."""
+        _, chain, poses, imu, visual = inputs
+        g = self.graph
+        st = self.states[g.frame_ids[0]]
         out = smooth_before_anchor(np.array([self.history.t_ns[f] for f in chain]), poses, imu,
                                    (g.R[0].numpy(), g.t[0].numpy()), st.v, (st.ba, st.bg),
                                    self.params, visual=visual)
