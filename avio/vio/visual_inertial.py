@@ -274,6 +274,17 @@ class KeyframeState:
     still: bool = False
 
 
+@dataclass(frozen=True)
+class _SmoothingInputs:
+    """What the smoothing of the frames before the window reads, kept for its second run."""
+
+    anchor: int  # frame id of the anchor keyframe
+    frames: list[int]  # the frames smoothed, oldest first
+    poses: list[tuple[np.ndarray, np.ndarray]]  # their aligned visual poses (R_wb, p_wb)
+    imu: list[ImuSamples]  # imu[k] from frames[k] to the next frame (the last: the anchor)
+    visual: list[bool] | None  # False: no visual relative pose leaves that frame
+
+
 class VisualInertialOdometry(VisualOdometry):
     """Feeds undistorted frames and their IMU through the front end and the VIBA window."""
 
@@ -330,7 +341,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.bootstrap_restarts: list[dict] = []
         self._wrong_sign = 0  # alignments in a row with a confidently negative scale
         self._restart_id: int | None = None  # first frame of the current bootstrap if restarted
-        self._smoothing_inputs: tuple | None = None  # kept for the re-smoothing at the anchor
+        self._smoothing_inputs: _SmoothingInputs | None = None  # for the re-smoothing
         # the last solved round's matches (edges, targets, weights, source frame ids): what
         # the marginalisation of the oldest keyframe linearises its patches' factors with
         self._last_match: tuple[Edges, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -673,10 +684,10 @@ class VisualInertialOdometry(VisualOdometry):
         inputs, self._smoothing_inputs = self._smoothing_inputs, None
         if inputs is None or not self.vcfg.init_resmoothing:
             return
-        if self.graph.frame_ids[0] != inputs[0] or inputs[0] not in self.states:
+        if self.graph.frame_ids[0] != inputs.anchor or inputs.anchor not in self.states:
             return  # the anchor was culled or the window restarted
         self._apply_smoothing(inputs)
-        self.init["resmoothed_frames"] = len(inputs[1])
+        self.init["resmoothed_frames"] = len(inputs.frames)
 
     def _marginal_prior(self) -> MarginalPrior | None:
         """The prior left on the remaining keyframes by marginalising keyframe 0 (its pose,
@@ -926,20 +937,18 @@ class VisualInertialOdometry(VisualOdometry):
         # frames of a restarted bootstrap's broken predecessor: no visual relative pose
         visual = (None if self._restart_id is None
                   else [f >= self._restart_id for f in chain])
-        self._smoothing_inputs = (anchor, chain, poses, imu, visual)
+        self._smoothing_inputs = _SmoothingInputs(anchor, chain, poses, imu, visual)
         self._apply_smoothing(self._smoothing_inputs)
 
-    def _apply_smoothing(self, inputs: tuple) -> None:
-        """Smooth the frames of ``inputs`` (anchor id, frame ids, their aligned poses, the IMU
-        between them, their visual flags) against the anchor, the window's oldest keyframe, at
-        its current state, and write their poses into the history."""
-        _, chain, poses, imu, visual = inputs
+    def _apply_smoothing(self, inputs: _SmoothingInputs) -> None:
+        """Smooth ``inputs.frames`` against the anchor, the window's oldest keyframe, at its
+        current state, and write their poses into the history."""
         g = self.graph
         st = self.states[g.frame_ids[0]]
-        out = smooth_before_anchor(np.array([self.history.t_ns[f] for f in chain]), poses, imu,
-                                   (g.R[0].numpy(), g.t[0].numpy()), st.v, (st.ba, st.bg),
-                                   self.params, visual=visual)
-        for f, (R, p) in zip(chain, out, strict=True):
+        out = smooth_before_anchor(np.array([self.history.t_ns[f] for f in inputs.frames]),
+                                   inputs.poses, inputs.imu, (g.R[0].numpy(), g.t[0].numpy()),
+                                   st.v, (st.ba, st.bg), self.params, visual=inputs.visual)
+        for f, (R, p) in zip(inputs.frames, out, strict=True):
             self.history.set_absolute(f, self.history.t_ns[f], torch.as_tensor(R),
                                       torch.as_tensor(p))
 
