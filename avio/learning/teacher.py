@@ -65,22 +65,18 @@ class WindowRecorder:
         self.intervals: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.solve: SolveConfig | None = None
         self.window_meta: dict | None = None
-        self._attached = False
+        self._tracker: object | None = None  # the tracker recorded, once attached
 
     def on_frame(self, _i: int, tracker: object) -> None:
         """Register with ``tracker`` once (a VIO tracker; anything else is not recorded)."""
-        if not self._attached and hasattr(tracker, "solved_listeners"):
+        if self._tracker is None and hasattr(tracker, "solved_listeners"):
             tracker.solved_listeners.append(self.record)
             self._tracker = tracker
-            self._attached = True
 
     def record(self, frame_ids: list[int], window: Window, out: Window) -> None:
         """Keep the round's solution ``out`` of ``window`` (frames ``frame_ids``) and the
         tracker's solve config of that round (its gauge priors follow the initialisation)."""
         self.solve = self._tracker.solve_cfg
-        self._record(frame_ids, window, out)
-
-    def _record(self, frame_ids: list[int], window: Window, out: Window) -> None:
         ids = np.asarray(frame_ids, dtype=np.int64)
         zv = window.zero_velocity
         for k, fid in enumerate(ids.tolist()):

@@ -682,7 +682,7 @@ class VisualInertialOdometry(VisualOdometry):
         """When the initialisation's anchor keyframe leaves, smooth the frames before it once
         more from its final state (``init_resmoothing``)."""
         inputs, self._smoothing_inputs = self._smoothing_inputs, None
-        if inputs is None or not self.vcfg.init_resmoothing:
+        if inputs is None:
             return
         if self.graph.frame_ids[0] != inputs.anchor or inputs.anchor not in self.states:
             return  # the anchor was culled or the window restarted
@@ -937,8 +937,10 @@ class VisualInertialOdometry(VisualOdometry):
         # frames of a restarted bootstrap's broken predecessor: no visual relative pose
         visual = (None if self._restart_id is None
                   else [f >= self._restart_id for f in chain])
-        self._smoothing_inputs = _SmoothingInputs(anchor, chain, poses, imu, visual)
-        self._apply_smoothing(self._smoothing_inputs)
+        inputs = _SmoothingInputs(anchor, chain, poses, imu, visual)
+        self._apply_smoothing(inputs)
+        if self.vcfg.init_resmoothing:  # kept for the second run at the anchor's marginalisation
+            self._smoothing_inputs = inputs
 
     def _apply_smoothing(self, inputs: _SmoothingInputs) -> None:
         """Smooth ``inputs.frames`` against the anchor, the window's oldest keyframe, at its
