@@ -184,6 +184,36 @@ def test_at_rest_at_most_one_frame_is_skipped_in_a_row(room: Path) -> None:
     assert not bool((np.diff(vio.skipped) == 1).any())
 
 
+def _track_still_flags(room: Path, stop: int, **cfg: object) -> tuple[int, int, list[bool]]:
+    """Track the room's first ``stop`` frames (exact matches); the still-flag count, the
+    flags taken back and the window's flags at the end, oldest first."""
+    from avio.vio.visual_inertial import VisualInertialOdometry
+
+    with open_sequence(room, stop=stop) as seq:
+        cam = seq.camera
+        vio = VisualInertialOdometry(OracleFrontend(seq), cam.intrinsics, seq.T_bc,
+                                     (cam.width, cam.height), seq.imu_noise, VioConfig(**cfg))
+        for i in range(len(seq)):
+            f = seq.frame(i)
+            vio.track(i, int(f.t_ns), f.image, f.imu)
+        flags = [vio.states[f].still for f in vio.graph.frame_ids]
+    return vio.zero_velocity_frames, vio.still_released, flags
+
+
+@pytest.mark.slow
+def test_a_frame_seen_moving_after_rest_takes_back_the_recent_still_flags(room: Path) -> None:
+    """``still_release_s``: the stillness tests lag a gentle start, so when a frame after a
+    still one is not still, the window frames of the last ``still_release_s`` lose their
+    zero-velocity flags; the flags before them, and every flag with the option off, stay."""
+    kept, released_off, flags_off = _track_still_flags(room, 60)  # moving from ~1.8 s
+    flagged, released, flags_on = _track_still_flags(room, 60, still_release_s=0.5)
+    assert released_off == 0 and released > 0 and any(flags_off)
+    assert flagged + released == kept  # the same frames were flagged; only those went back
+    assert sum(flags_off) - sum(flags_on) == released  # and they were window frames
+    with pytest.raises(ConfigError, match="still_release_s"):
+        VioConfig(still_release_s=-1.0)
+
+
 @pytest.mark.slow
 def test_gtsam_and_torch_backends_agree_in_the_loop(room: Path) -> None:
     runs = [_run(room, start=40, stop=95, backend=b)[0] for b in ("gtsam", "torch")]

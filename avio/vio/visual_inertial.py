@@ -123,6 +123,9 @@ class VioConfig:
     still_window_s: float = 0.5  # IMU seconds judged for stillness (>= 8 blocks of 50 ms)
     still_flow_px: float = 1.0  # median image motion across the window below this: at rest
     zero_velocity_sigma: float = 0.01  # m/s
+    # when a frame after a still one is not still: the window frames of the last this many
+    # seconds lose their still flags (the stillness tests lag a gentle start); 0: off
+    still_release_s: float = 0.0
     # gauge of a fresh window (no marginalisation prior yet)
     first_rot_sigma: float = 1e-3  # with first_tilt_sigma set: the yaw (about world z) only
     first_tilt_sigma: float | None = None  # roll and pitch; None: first_rot_sigma
@@ -221,6 +224,8 @@ class VioConfig:
                      "init_max_scale_std", "init_max_residual"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.still_release_s >= 0:
+            raise ConfigError(f"still_release_s must be >= 0, got {self.still_release_s}")
         for name in ("first_tilt_sigma", "static_tilt_sigma"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0 (or None), got {getattr(self, name)}")
@@ -332,6 +337,7 @@ class VisualInertialOdometry(VisualOdometry):
         self.reinitialisations: list[dict] = []
         self.keyframe_log: list[dict] = []
         self.zero_velocity_frames = 0
+        self.still_released = 0  # still flags taken back (still_release_s)
         self.skipped: list[int] = []  # ids of frames not tracked because they barely moved
         self._first_t_ns: int | None = None
         self._first_id: int | None = None
@@ -547,26 +553,40 @@ class VisualInertialOdometry(VisualOdometry):
     def _detect_still(self, edges: Edges, target_uv: torch.Tensor) -> None:
         """Flag the newest frame as standing still when the IMU of the last
         ``still_window_s`` is still and the oldest window frame's patches barely moved into it
-        (a baseline of at least ``still_window_s``: slow starts are not mistaken for rest)."""
+        (a baseline of at least ``still_window_s``: slow starts are not mistaken for rest).
+        A frame that is not, after one that was, releases the flags of the last
+        ``still_release_s``."""
         g = self.graph
-        newest = g.frame_ids[-1]
         if len(g) < 2:
             return
-        recent = self.imu.recent(newest, self.vcfg.still_window_s)
-        if not is_still(recent):
-            return
-        oldest = g.frame_ids[0]  # the longest baseline the window has
-        if (g.t_ns[-1] - g.t_ns[0]) * 1e-9 < self.vcfg.still_window_s:
-            return
-        src = g.patch_frame[edges.patch]
-        sel = (src == oldest) & (edges.dst_id == newest)
-        if not bool(sel.any()):
-            return
-        flow = (target_uv[sel] - g.patch_uv[edges.patch[sel]]).norm(dim=-1)
-        if float(flow.median()) < self.vcfg.still_flow_px:
+        newest = g.frame_ids[-1]
+        if self._is_still(edges, target_uv):
             self.states[newest].still = True
             self.states[newest].v = np.zeros(3)
             self.zero_velocity_frames += 1
+        elif self.vcfg.still_release_s > 0 and self.states[g.frame_ids[-2]].still:
+            since = g.t_ns[-1] - int(round(self.vcfg.still_release_s * 1e9))
+            for f, t in zip(g.frame_ids[:-1], g.t_ns[:-1], strict=True):
+                if t >= since and self.states[f].still:
+                    self.states[f].still = False
+                    self.zero_velocity_frames -= 1
+                    self.still_released += 1
+
+    def _is_still(self, edges: Edges, target_uv: torch.Tensor) -> bool:
+        """Both stillness tests of :meth:`_detect_still` on the newest frame."""
+        g = self.graph
+        newest = g.frame_ids[-1]
+        if not is_still(self.imu.recent(newest, self.vcfg.still_window_s)):
+            return False
+        oldest = g.frame_ids[0]  # the longest baseline the window has
+        if (g.t_ns[-1] - g.t_ns[0]) * 1e-9 < self.vcfg.still_window_s:
+            return False
+        src = g.patch_frame[edges.patch]
+        sel = (src == oldest) & (edges.dst_id == newest)
+        if not bool(sel.any()):
+            return False
+        flow = (target_uv[sel] - g.patch_uv[edges.patch[sel]]).norm(dim=-1)
+        return float(flow.median()) < self.vcfg.still_flow_px
 
     def _window(self, edges: Edges | None = None, target_uv: torch.Tensor | None = None,
                 weight: torch.Tensor | None = None, n_frames: int | None = None,

@@ -38,6 +38,7 @@ static_window_s: 1.0
 still_window_s: 0.5
 still_flow_px: 1.0
 zero_velocity_sigma: 0.01
+still_release_s: 0.0
 first_rot_sigma: 0.001
 first_trans_sigma: 0.001
 first_vel_sigma: 0.1
