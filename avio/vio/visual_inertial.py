@@ -224,16 +224,14 @@ class VioConfig:
                      "init_max_scale_std", "init_max_residual"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.still_release_s >= 0:
-            raise ConfigError(f"still_release_s must be >= 0, got {self.still_release_s}")
         for name in ("first_tilt_sigma", "static_tilt_sigma"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0 (or None), got {getattr(self, name)}")
         if self.init_max_window_s < self.init_window_s:
             raise ConfigError("init_max_window_s must be >= init_window_s")
-        if not self.init_align_spacing_s >= 0:
-            raise ConfigError(f"init_align_spacing_s must be >= 0, got "
-                              f"{self.init_align_spacing_s}")
+        for name in ("init_align_spacing_s", "still_release_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not (isinstance(self.init_restart_after, int) and self.init_restart_after >= 0):
             raise ConfigError(f"init_restart_after must be an integer >= 0, got "
                               f"{self.init_restart_after!r}")
