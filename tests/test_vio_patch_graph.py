@@ -58,6 +58,24 @@ def test_edges_respect_max_frame_gap_and_remove_frame_drops_its_patches() -> Non
     assert g.local_index(13) == 2
 
 
+
+def test_thinned_edges_keep_the_near_frames_and_every_other_far_one() -> None:
+    uv = torch.tensor([[160.0, 120.0]], dtype=torch.float64)
+    g = _graph([0.001 * k for k in range(9)], uv)
+    full = g.edges(K, T_BC, SIZE, 0.0)
+    thin = g.edges(K, T_BC, SIZE, 0.0, thin_beyond=2)
+    gaps = (g.patch_local_frame()[thin.patch] - thin.dst_local).abs()
+    # gaps 1, 2 kept, then 4, 6, 8; never 3, 5, 7
+    assert set(gaps.tolist()) == {1, 2, 4, 6, 8}
+    kept = {(int(p), int(d)) for p, d in zip(thin.patch, thin.dst_local, strict=True)}
+    every = {(int(p), int(d)) for p, d in zip(full.patch, full.dst_local, strict=True)}
+    assert kept < every  # a subset, with the same start pixels for the edges it keeps
+    same = [i for i, pd in enumerate(zip(full.patch.tolist(), full.dst_local.tolist(),
+                                         strict=True)) if pd in kept]
+    assert torch.equal(thin.init_uv, full.init_uv[same])
+    # patch at position 0: gaps 1..8 -> 1, 2, 4, 6, 8 = 5 of 8 edges
+    assert int((g.patch_local_frame()[thin.patch] == 0).sum()) == 5
+
 def test_mean_flow_is_zero_without_motion_and_grows_with_baseline() -> None:
     uv = torch.tensor([[100.0, 100.0], [200.0, 150.0]], dtype=torch.float64)
     g = _graph([0.0, 0.0, 0.05], uv)

@@ -215,6 +215,23 @@ def test_a_frame_seen_moving_after_rest_takes_back_the_recent_still_flags(room: 
 
 
 @pytest.mark.slow
+def test_rest_is_seen_when_the_oldest_frame_has_no_edge_into_the_newest(room: Path) -> None:
+    """The still test measures the flow over the longest baseline the edges have. With the far
+    edges thinned (a window of 12, ``edge_thin_beyond`` 3) the oldest frame of a full window
+    has none into the newest: the flags are those of a run with every edge (measured 7 and 7;
+    4 when the test looked only at the oldest frame). Edges cut to 4 frames apart still see
+    rest (4; 0 before)."""
+    every = dataclasses.replace(VioConfig().tracking, window=12)
+    thinned, _, _ = _track_still_flags(room, 34, tracking=dataclasses.replace(
+        every, edge_thin_beyond=3))  # at rest the whole time
+    full, _, _ = _track_still_flags(room, 34, tracking=every)
+    assert thinned == full > 3
+    near, _, _ = _track_still_flags(room, 34, tracking=dataclasses.replace(
+        every, edge_frame_radius=4))
+    assert near > 0
+
+
+@pytest.mark.slow
 def test_gtsam_and_torch_backends_agree_in_the_loop(room: Path) -> None:
     runs = [_run(room, start=40, stop=95, backend=b)[0] for b in ("gtsam", "torch")]
     g, t = runs

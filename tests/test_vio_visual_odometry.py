@@ -75,6 +75,9 @@ def test_bad_inputs_are_reported(room: Path) -> None:
     for bad in (-1.0, float("nan")):
         with pytest.raises(ConfigError, match="confidence_power"):
             VoConfig(confidence_power=bad)
+    for field in ("edge_frame_radius", "edge_thin_beyond"):
+        with pytest.raises(ConfigError, match=field):
+            VoConfig(**{field: 0})
     with pytest.raises(ConfigError, match="unknown front end"):
         make_frontend("sift")
     with pytest.raises(ConfigError, match="learned front end only"):

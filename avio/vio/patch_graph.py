@@ -112,9 +112,11 @@ class PatchGraph:
                          self.inv_depth[patch], src, dst_local)
 
     def edges(self, intrinsics: torch.Tensor, T_bc: torch.Tensor, size: tuple[int, int],
-              margin_px: float, max_frame_gap: int | None = None) -> Edges:
-        """Every patch to every other window frame (within ``max_frame_gap`` positions),
-        kept where the current reprojection is in front and inside the image +- margin."""
+              margin_px: float, max_frame_gap: int | None = None,
+              thin_beyond: int | None = None) -> Edges:
+        """Every patch to every other window frame (within ``max_frame_gap`` positions; beyond
+        ``thin_beyond`` positions every other one), kept where the current reprojection is in
+        front and inside the image +- margin."""
         n_f, n_p = len(self), self.n_patches
         src = self.patch_local_frame()
         patch = torch.arange(n_p).repeat_interleave(n_f)
@@ -122,6 +124,9 @@ class PatchGraph:
         keep = src[patch] != dst
         if max_frame_gap is not None:
             keep &= (src[patch] - dst).abs() <= max_frame_gap
+        if thin_beyond is not None:
+            gap = (src[patch] - dst).abs()
+            keep &= (gap <= thin_beyond) | ((gap - thin_beyond) % 2 == 0)
         patch, dst = patch[keep], dst[keep]
         uv, front = self.reproject(patch, dst, intrinsics, T_bc)
         w, h = size

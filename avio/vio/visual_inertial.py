@@ -576,13 +576,16 @@ class VisualInertialOdometry(VisualOdometry):
         newest = g.frame_ids[-1]
         if not is_still(self.imu.recent(newest, self.vcfg.still_window_s)):
             return False
-        oldest = g.frame_ids[0]  # the longest baseline the window has
-        if (g.t_ns[-1] - g.t_ns[0]) * 1e-9 < self.vcfg.still_window_s:
-            return False
         src = g.patch_frame[edges.patch]
-        sel = (src == oldest) & (edges.dst_id == newest)
-        if not bool(sel.any()):
+        into = edges.dst_id == newest
+        if not bool(into.any()):
             return False
+        # the longest baseline the edges have: the oldest frame whose patches reach the newest
+        # (the oldest window frame's unless the edge budget or thinning left it out)
+        oldest = int(src[into].min())
+        if (g.t_ns[-1] - g.t_ns[g.local_index(oldest)]) * 1e-9 < self.vcfg.still_window_s:
+            return False
+        sel = (src == oldest) & into
         flow = (target_uv[sel] - g.patch_uv[edges.patch[sel]]).norm(dim=-1)
         return float(flow.median()) < self.vcfg.still_flow_px
 

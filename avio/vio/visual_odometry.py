@@ -58,6 +58,9 @@ class VoConfig:
     # edge budget: a patch links only to window frames at most this many positions from its
     # own (the paper's local edges); None links every patch to every window frame
     edge_frame_radius: int | None = None
+    # fewer edges: beyond this many positions a patch links only to every other window frame
+    # (gaps near+2, near+4, ...); None links to all of them
+    edge_thin_beyond: int | None = None
     # solver weight = front-end confidence ** this (0: ignore it); None: the front end's own
     confidence_power: float | None = None
     robust: bool = True  # Huber-reweight the front end's corrections (IRLS)
@@ -78,9 +81,10 @@ class VoConfig:
                 self.patches_per_frame, self.updates) < 1:
             raise ConfigError("max_keyframe_gap must be >= 2 (or None), patches_per_frame and "
                               "updates >= 1")
-        if self.edge_frame_radius is not None and self.edge_frame_radius < 1:
-            raise ConfigError(f"edge_frame_radius must be >= 1 (or None), got "
-                              f"{self.edge_frame_radius}")
+        for name in ("edge_frame_radius", "edge_thin_beyond"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ConfigError(f"{name} must be >= 1 (or None), got {value}")
         if self.confidence_power is not None and not self.confidence_power >= 0:
             raise ConfigError(f"confidence_power must be >= 0 (0: ignore the front end's "
                               f"confidence), got {self.confidence_power}")
@@ -322,7 +326,8 @@ class VisualOdometry:
         g, cfg = self.graph, self.cfg
         self._grad = None
         t0 = time.perf_counter()
-        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius)
+        edges = g.edges(self.K, self.T_bc, self.size, cfg.edge_margin_px, cfg.edge_frame_radius,
+                        cfg.edge_thin_beyond)
         t0 = self.times.add("edges", t0)
         if len(edges) == 0:
             return None
