@@ -58,7 +58,6 @@ def test_edges_respect_max_frame_gap_and_remove_frame_drops_its_patches() -> Non
     assert g.local_index(13) == 2
 
 
-
 def test_thinned_edges_keep_the_near_frames_and_every_other_far_one() -> None:
     uv = torch.tensor([[160.0, 120.0]], dtype=torch.float64)
     g = _graph([0.001 * k for k in range(9)], uv)
@@ -75,6 +74,7 @@ def test_thinned_edges_keep_the_near_frames_and_every_other_far_one() -> None:
     assert torch.equal(thin.init_uv, full.init_uv[same])
     # patch at position 0: gaps 1..8 -> 1, 2, 4, 6, 8 = 5 of 8 edges
     assert int((g.patch_local_frame()[thin.patch] == 0).sum()) == 5
+
 
 def test_mean_flow_is_zero_without_motion_and_grows_with_baseline() -> None:
     uv = torch.tensor([[100.0, 100.0], [200.0, 150.0]], dtype=torch.float64)

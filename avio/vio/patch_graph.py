@@ -121,11 +121,11 @@ class PatchGraph:
         src = self.patch_local_frame()
         patch = torch.arange(n_p).repeat_interleave(n_f)
         dst = torch.arange(n_f).repeat(n_p)
-        keep = src[patch] != dst
+        gap = (src[patch] - dst).abs()  # window positions between a patch's frame and dst
+        keep = gap != 0
         if max_frame_gap is not None:
-            keep &= (src[patch] - dst).abs() <= max_frame_gap
+            keep &= gap <= max_frame_gap
         if thin_beyond is not None:
-            gap = (src[patch] - dst).abs()
             keep &= (gap <= thin_beyond) | ((gap - thin_beyond) % 2 == 0)
         patch, dst = patch[keep], dst[keep]
         uv, front = self.reproject(patch, dst, intrinsics, T_bc)
